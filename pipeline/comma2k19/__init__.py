@@ -1,0 +1,1 @@
+"""Comma2k19: on-disk layout, segment reading and the hub, zip and folder sources."""

@@ -1,0 +1,187 @@
+"""Find Comma2k19 segments in an extracted tree or a zip, and read one segment's files.
+
+A `SegmentRef` is small and picklable, so worker processes open their own segment. Zip members
+are read one at a time from the archive, never extracted as a whole.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path, PurePosixPath
+from typing import BinaryIO
+
+import numpy as np
+
+from pipeline.comma2k19 import layout
+from pipeline.errors import InputDataError
+
+SEGMENT_MARKERS = ("global_pose", "processed_log", layout.VIDEO)
+
+
+@dataclass(frozen=True)
+class SegmentRef:
+    """Where one segment lives: a folder (prefix "") or a member prefix inside a zip."""
+
+    segment_id: str
+    route_id: str
+    chunk: int
+    container: str
+    prefix: str = ""
+
+    @property
+    def in_zip(self) -> bool:
+        return self.container.endswith(".zip")
+
+
+@dataclass(frozen=True)
+class Rejection:
+    """A segment (or archive member) left out, with a machine-readable reason and detail."""
+
+    segment_id: str
+    reason: str
+    detail: str
+
+
+class SegmentDataError(InputDataError):
+    """One segment's data is unusable; prepare records it as a rejection with this reason."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+def _chunk_of(parts: tuple[str, ...]) -> int:
+    for part in reversed(parts):
+        match = layout.CHUNK_DIR_RE.match(part)
+        if match:
+            return int(match.group(1))
+    return 0
+
+
+def _segment_parts(parts: tuple[str, ...]) -> tuple[str, ...] | None:
+    """The leading path parts that name a segment folder, given one file's path parts."""
+    for i, part in enumerate(parts):
+        if part in SEGMENT_MARKERS and i >= 2:
+            return parts[:i]
+    return None
+
+
+def _ref(parts: tuple[str, ...], container: str, prefix: str) -> SegmentRef:
+    route, segment = parts[-2], parts[-1]
+    return SegmentRef(f"{route}/{segment}", route, _chunk_of(parts), container, prefix)
+
+
+def discover_dir(root: Path) -> list[SegmentRef]:
+    """Every segment folder under root (`<dongle>|<route>/<segment>/` with Comma2k19 files)."""
+    if not root.is_dir():
+        raise InputDataError(f"{root} is not a folder")
+    found: dict[str, SegmentRef] = {}
+    for marker in SEGMENT_MARKERS:
+        for path in root.rglob(marker):
+            folder = path.parent
+            parts = folder.relative_to(root.parent).parts
+            if len(parts) >= 2 and parts[-1].isdigit():
+                found.setdefault(str(folder), _ref(parts, str(folder), ""))
+    if not found:
+        raise InputDataError(
+            f"{root} is not a Comma2k19 tree: no segment folders "
+            "(<dongle>|<route>/<segment>/ holding video.hevc or global_pose/)"
+        )
+    return sorted(found.values(), key=lambda r: r.segment_id)
+
+
+def is_unsafe_member(name: str) -> bool:
+    """True for member names that would escape an extraction target."""
+    path = PurePosixPath(name.replace("\\", "/"))
+    return path.is_absolute() or ".." in path.parts or (len(name) > 1 and name[1] == ":")
+
+
+def discover_zip(path: Path) -> tuple[list[SegmentRef], list[Rejection]]:
+    """Segments inside a Chunk zip, plus a rejection for each member with an unsafe name."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = archive.namelist()
+    except FileNotFoundError:
+        raise InputDataError(f"{path}: no such file") from None
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise InputDataError(f"{path} is truncated or not a zip archive ({exc})") from None
+    found: dict[str, SegmentRef] = {}
+    unsafe = []
+    for name in names:
+        if is_unsafe_member(name):
+            unsafe.append(Rejection(name, "unsafe_member_name", "absolute path or '..' in a zip"))
+            continue
+        parts = _segment_parts(tuple(PurePosixPath(name).parts))
+        if parts and parts[-1].isdigit():
+            prefix = "/".join(parts) + "/"
+            found.setdefault(prefix, _ref(parts, str(path), prefix))
+    if not found:
+        raise InputDataError(f"{path} holds no Comma2k19 segments")
+    return sorted(found.values(), key=lambda r: r.segment_id), unsafe
+
+
+class SegmentFiles:
+    """Read access to one segment's arrays, video and scene file, from a folder or a zip."""
+
+    def __init__(self, ref: SegmentRef, archive: zipfile.ZipFile | None) -> None:
+        self.ref = ref
+        self._archive = archive
+
+    def _open(self, name: str) -> BinaryIO:
+        if self._archive is None:
+            return open(Path(self.ref.container) / name, "rb")
+        return self._archive.open(self.ref.prefix + name)
+
+    def has(self, name: str) -> bool:
+        if self._archive is None:
+            return (Path(self.ref.container) / name).is_file()
+        try:
+            self._archive.getinfo(self.ref.prefix + name)
+        except KeyError:
+            return False
+        return True
+
+    def load_array(self, name: str) -> np.ndarray:
+        """One npy array; a missing or unreadable one is a SegmentDataError."""
+        if not self.has(name):
+            raise SegmentDataError("missing_array", f"{self.ref.segment_id} has no {name}")
+        try:
+            with self._open(name) as fh:
+                return np.load(io.BytesIO(fh.read()), allow_pickle=False)
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+            raise SegmentDataError("unreadable_array", f"{name}: {exc}") from None
+
+    def open_video(self) -> BinaryIO:
+        if not self.has(layout.VIDEO):
+            raise SegmentDataError("missing_video", f"{self.ref.segment_id} has no video.hevc")
+        return self._open(layout.VIDEO)
+
+    def load_scene(self) -> dict | None:
+        """The synthetic generator's scene attributes, or None for real recordings."""
+        if not self.has(layout.SCENE_FILE):
+            return None
+        with self._open(layout.SCENE_FILE) as fh:
+            try:
+                return json.loads(fh.read())
+            except ValueError as exc:
+                raise SegmentDataError("unreadable_scene", str(exc)) from None
+
+
+@contextlib.contextmanager
+def open_segment(ref: SegmentRef) -> Iterator[SegmentFiles]:
+    """Open a segment for reading; a zip is opened once and closed afterwards."""
+    if not ref.in_zip:
+        yield SegmentFiles(ref, None)
+        return
+    try:
+        archive = zipfile.ZipFile(ref.container)
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise SegmentDataError("unreadable_archive", f"{ref.container}: {exc}") from None
+    with archive:
+        yield SegmentFiles(ref, archive)
