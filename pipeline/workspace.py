@@ -38,6 +38,7 @@ LATEST = "latest"
 KIND_DIRS = {
     "raw": "raw",
     "dataset": "datasets",
+    "part": "parts",
     "concepts": "concepts",
     "embeddings": "embeddings",
     "run": "runs",

@@ -1,0 +1,108 @@
+"""`pipeline prepare` and `pipeline prepare-merge`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from pipeline.cli import app
+from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
+from pipeline.prepare import PrepareResult, merge_parts, prepare
+from pipeline.prepare_segment import PrepareConfig
+from pipeline.sources import SourceSpec
+
+DEFAULTS = PrepareConfig()
+
+
+def _print_result(result: PrepareResult) -> None:
+    state = "cache hit" if result.cache_hit else "prepared"
+    out_console.print(f"{state}: {result.kind} {result.dataset_id}", highlight=False)
+    out_console.print(f"path: {result.path}", highlight=False)
+    if result.frames:
+        frames = ", ".join(f"{k} {v}" for k, v in result.frames.items())
+        out_console.print(f"frames: {frames}", highlight=False)
+        rejected = ", ".join(f"{k} {v}" for k, v in result.rejected.items()) or "none"
+        out_console.print(f"rejected segments: {rejected}", highlight=False)
+
+
+@app.command("prepare")
+@handles_errors
+def prepare_command(
+    ctx: typer.Context,
+    source: str = typer.Option("hub", help="hub | zip | dir | synthetic."),
+    path: Path | None = typer.Option(None, help="Chunk zip (zip) or extracted tree (dir)."),
+    chunks: str = typer.Option("1,2,3", help="Hub chunk numbers, comma-separated."),
+    revision: str | None = typer.Option(None, help="Hub revision (default: main)."),
+    segments: int = typer.Option(8, help="Synthetic: number of segments."),
+    seed: int = typer.Option(0, help="Synthetic: generator seed."),
+    seconds: float = typer.Option(60.0, help="Synthetic: segment length in seconds."),
+    fps: float = typer.Option(DEFAULTS.fps, help="Kept frames per second."),
+    segment_steps: int = typer.Option(DEFAULTS.segment_steps, help="Steps kept per segment."),
+    min_steps: int | None = typer.Option(None, help="Reject shorter segments [segment-steps]."),
+    size: int = typer.Option(DEFAULTS.size, help="Output frame side in pixels."),
+    resize: str = typer.Option(DEFAULTS.resize, help="squash (DCG) | center-crop."),
+    jpeg_quality: int = typer.Option(DEFAULTS.jpeg_quality, help="JPEG quality 1-100."),
+    lead_lateral_m: float = typer.Option(DEFAULTS.lead_lateral_m, help="Lead lane half-width."),
+    lead_max_age_s: float = typer.Option(DEFAULTS.lead_max_age_s, help="Max radar track age."),
+    can_max_gap_s: float = typer.Option(DEFAULTS.can_max_gap_s, help="Max CAN sample gap."),
+    max_zero_speed_share: float = typer.Option(DEFAULTS.max_zero_speed_share),
+    max_no_lead_share: float = typer.Option(DEFAULTS.max_no_lead_share),
+    max_uncovered_share: float = typer.Option(DEFAULTS.max_uncovered_share),
+    split_by: str = typer.Option(DEFAULTS.split_by, help="route | segment (DCG)."),
+    split: str = typer.Option("0.85,0.05,0.10", help="train,validation,test shares."),
+    split_seed: int = typer.Option(DEFAULTS.split_seed, help="Seed of the split."),
+    workers: int = typer.Option(1, help="Worker processes over segments."),
+    num_shards: int = typer.Option(1, help="Prepare only part i of N (see prepare-merge)."),
+    shard_index: int = typer.Option(0, help="Which part (0-based) with --num-shards."),
+    name: str | None = typer.Option(None, help="Alias for the dataset."),
+) -> None:
+    """Comma2k19 (hub, zip, folder or synthetic) to a prepared dataset of Parquet shards."""
+    config = PrepareConfig(
+        fps=fps,
+        segment_steps=segment_steps,
+        min_steps=segment_steps if min_steps is None else min_steps,
+        size=size,
+        resize=resize,
+        jpeg_quality=jpeg_quality,
+        lead_lateral_m=lead_lateral_m,
+        lead_max_age_s=lead_max_age_s,
+        can_max_gap_s=can_max_gap_s,
+        max_zero_speed_share=max_zero_speed_share,
+        max_no_lead_share=max_no_lead_share,
+        max_uncovered_share=max_uncovered_share,
+        split_by=split_by,
+        split_fractions=tuple(parse_list(split, float, "--split")),
+        split_seed=split_seed,
+    )
+    spec = SourceSpec(
+        kind=source,
+        path=path,
+        chunks=tuple(parse_list(chunks, int, "--chunks")),
+        revision=revision,
+        segments=segments,
+        seed=seed,
+        seconds=seconds,
+        workers=workers,
+    )
+    result = prepare(
+        workspace_of(ctx),
+        source=spec,
+        config=config,
+        workers=workers,
+        num_shards=num_shards,
+        shard_index=shard_index,
+        name=name,
+    )
+    _print_result(result)
+
+
+@app.command("prepare-merge")
+@handles_errors
+def prepare_merge_command(
+    ctx: typer.Context,
+    parts: list[str] = typer.Argument(..., help="Part ids made with --num-shards."),
+    name: str | None = typer.Option(None, help="Alias for the dataset."),
+) -> None:
+    """Join the parts prepared on several machines into one dataset."""
+    _print_result(merge_parts(workspace_of(ctx), parts=parts, name=name))
