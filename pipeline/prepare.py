@@ -14,6 +14,7 @@ import hashlib
 import json
 import logging
 import multiprocessing
+import os
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -60,10 +61,10 @@ def in_partition(ref: SegmentRef, num_shards: int, shard_index: int) -> bool:
     return int(_segment_key(ref), 16) % num_shards == shard_index
 
 
-def run_segment(ref: SegmentRef, config: PrepareConfig, parts_dir: Path) -> dict:
+def run_segment(ref: SegmentRef, config: PrepareConfig, parts_dir: Path, threads: int) -> dict:
     """Worker: process one segment and write its part files; the JSON marks it finished."""
     try:
-        outcome = process_segment(ref, config)
+        outcome = process_segment(ref, config, threads)
     except Exception as exc:  # a library crash on odd data is recorded, not fatal
         log.warning("segment %s failed unexpectedly: %r", ref.segment_id, exc)
         outcome = None
@@ -87,6 +88,7 @@ def _process_all(
     todo = [r for r in refs if not (parts_dir / f"{_segment_key(r)}.json").is_file()]
     if len(todo) < len(refs):
         log.info("resuming: %d of %d segments already done", len(refs) - len(todo), len(refs))
+    threads = max(1, (os.cpu_count() or 1) // workers)
     start, frames = time.monotonic(), 0
     with progress_bar("prepare segments", len(refs)) as bar:
         bar.update(0, completed=len(refs) - len(todo))
@@ -99,11 +101,11 @@ def _process_all(
 
         if workers == 1:
             for ref in todo:
-                done(run_segment(ref, config, parts_dir))
+                done(run_segment(ref, config, parts_dir, threads))
             return
         context = multiprocessing.get_context("spawn")
         with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = [pool.submit(run_segment, ref, config, parts_dir) for ref in todo]
+            futures = [pool.submit(run_segment, ref, config, parts_dir, threads) for ref in todo]
             for future in cf.as_completed(futures):
                 done(future.result())
 

@@ -109,7 +109,7 @@ def _filter_reason(config: PrepareConfig, steps: int, summary: dict) -> tuple[st
     return "", ""
 
 
-def _read_segment(ref: SegmentRef, config: PrepareConfig) -> SegmentOutcome:
+def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> SegmentOutcome:
     with open_segment(ref) as files:
         frame_times = align.check_clock(layout.FRAME_TIMES, files.load_array(layout.FRAME_TIMES))
         speed_t, speed = align.check_signal(
@@ -133,6 +133,7 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig) -> SegmentOutcome:
                 size=config.size,
                 mode=config.resize,
                 quality=config.jpeg_quality,
+                threads=threads,
             )
     if decoded.decoded < len(frame_times) - config.max_frame_mismatch:
         raise SegmentDataError(
@@ -184,9 +185,9 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig) -> SegmentOutcome:
     return SegmentOutcome(ref, rows=table, summary=summary)
 
 
-def process_segment(ref: SegmentRef, config: PrepareConfig) -> SegmentOutcome:
+def process_segment(ref: SegmentRef, config: PrepareConfig, threads: int = 1) -> SegmentOutcome:
     """Rows for one segment, or a rejection with the reason; never raises for bad data."""
     try:
-        return _read_segment(ref, config)
+        return _read_segment(ref, config, threads)
     except SegmentDataError as exc:
         return SegmentOutcome(ref, reason=exc.reason, detail=exc.detail)

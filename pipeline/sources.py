@@ -127,6 +127,7 @@ def resolve_source(ws: Workspace, spec: SourceSpec) -> ResolvedSource:
         "source": "hub",
         "repo_id": download.repo_id,
         "revision": download.revision,
+        "requested_revision": download.requested_revision,
         "files": {str(k): v for k, v in download.files.items()},
         "source_dataset": layout.HUB_REPO_ID,
     }
