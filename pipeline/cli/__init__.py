@@ -9,6 +9,7 @@ import logging
 from pathlib import Path
 
 import typer
+from rich.console import Console
 from rich.logging import RichHandler
 
 from pipeline.workspace import WORKSPACE_ENV, open_workspace
@@ -34,7 +35,7 @@ def root(
     logging.basicConfig(
         level=logging.DEBUG if verbose else logging.INFO,
         format="%(message)s",
-        handlers=[RichHandler(show_path=False, show_time=False)],
+        handlers=[RichHandler(console=Console(stderr=True), show_path=False, show_time=False)],
         force=True,
     )
     ctx.obj = open_workspace(workspace)
