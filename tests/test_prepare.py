@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-import zipfile
+import shutil
 from pathlib import Path
 
 import duckdb
@@ -22,7 +22,9 @@ from pipeline.errors import InputDataError
 from pipeline.prepare import merge_parts, prepare
 from pipeline.prepare_segment import PrepareConfig
 from pipeline.sources import SourceSpec
+from pipeline.synthetic import save_array
 from pipeline.workspace import Workspace
+from tests import factories
 
 SMALL = PrepareConfig(
     segment_steps=16, min_steps=4, max_no_lead_share=1.0, split_fractions=(0.5, 0.25, 0.25)
@@ -180,13 +182,8 @@ def test_interrupted_run_resumes_without_redoing_segments(raw_tree, tmp_path, mo
 
 def test_zip_source_matches_dir_and_rejects_unsafe_members(prepared, tmp_path):
     result, tree = prepared
-    archive = tmp_path / "Chunk_1.zip"
-    with zipfile.ZipFile(archive, "w", zipfile.ZIP_STORED) as zf:
-        for path in sorted(tree.rglob("*")):
-            if path.is_file():
-                zf.write(path, path.relative_to(tree).as_posix())
-        zf.writestr("../evil.txt", b"x")
-        zf.writestr("/etc/evil", b"x")
+    hostile = {"../evil.txt": b"x", "/etc/evil": b"x"}
+    archive = factories.zip_tree(tree, tmp_path / "Chunk_1.zip", extra_members=hostile)
     ws = Workspace(tmp_path / "ws")
     zipped = prepare(ws, source=SourceSpec(kind="zip", path=archive), config=SMALL)
     strip = [{k: v for k, v in r.items() if k != "split"} for r in _rows(zipped)]
@@ -199,12 +196,8 @@ def test_zip_source_matches_dir_and_rejects_unsafe_members(prepared, tmp_path):
 
 def test_truncated_zip_and_non_comma_folder_are_one_line_errors(prepared, tmp_path):
     tree = prepared[1]
-    archive = tmp_path / "Chunk_1.zip"
-    with zipfile.ZipFile(archive, "w") as zf:
-        for path in sorted(tree.rglob("*"))[:6]:
-            if path.is_file():
-                zf.write(path, path.relative_to(tree).as_posix())
-    archive.write_bytes(archive.read_bytes()[: archive.stat().st_size // 2])
+    archive = factories.zip_tree(tree, tmp_path / "Chunk_1.zip")
+    factories.truncate_file(archive, 0.5)
     ws = tmp_path / "ws"
     out = runner.invoke(app, ["-w", str(ws), "prepare", "--source", "zip", "--path", str(archive)])
     assert out.exit_code == InputDataError.exit_code
@@ -290,3 +283,99 @@ def test_hub_source_end_to_end_records_the_revision(prepared, tmp_path, monkeypa
     out = runner.invoke(app, ["-w", str(tmp_path / "ws2"), "prepare", "--chunks", "1"])
     assert out.exit_code == 5 and "--source synthetic" in out.output
     assert "Traceback" not in out.output
+
+
+def _clone(segment_dir: Path, root: Path, k: int) -> Path:
+    """A copy of one segment as route k of its own, so each can carry one kind of damage."""
+    target = root / "Chunk_1" / f"00000000000000{k:02d}|2018-01-01--00-00-{k:02d}" / "0"
+    shutil.copytree(segment_dir, target)
+    return target
+
+
+def test_bad_segments_are_rejected_with_their_reason(raw_tree, tmp_path):
+    good = factories.segment_dirs(raw_tree)[0]
+    root = tmp_path / "bad"
+    damage = {
+        "kept": lambda d: None,
+        "missing_array": lambda d: factories.delete_array(d, layout.SPEED_VALUE),
+        "missing_video": lambda d: (d / layout.VIDEO).unlink(),
+        "nan_in_array": lambda d: factories.fill_nan(d, "steering_angle", 0.2),
+        "empty_array": lambda d: factories.make_empty(d, "radar"),
+        "video_shorter_than_frame_times": lambda d: factories.truncate_video(d, 0.4),
+        "corrupt_video": lambda d: factories.corrupt_video(d),
+        "can_coverage": lambda d: factories.cut_coverage_gap(d, 1.0, 2.5),
+    }
+    expected = {}
+    for k, (reason, hurt) in enumerate(damage.items()):
+        segment = _clone(good, root, k)
+        hurt(segment)
+        expected[f"{segment.parent.name}/0"] = reason
+    result = _prepare_dir(Workspace(tmp_path / "ws"), root)
+    rejects = pq.read_table(result.path / fmt.REJECTS).to_pylist()
+    got = {r["segment_id"]: r["reason"] for r in rejects}
+    assert all(r["detail"] for r in rejects)
+    kept = {r["segment_id"] for r in _rows(result)}
+    assert kept == {sid for sid, reason in expected.items() if reason == "kept"}
+    assert got == {sid: reason for sid, reason in expected.items() if reason != "kept"}
+
+
+def test_all_rejected_is_a_one_line_error(raw_tree, tmp_path):
+    root = tmp_path / "bad"
+    factories.delete_array(_clone(factories.segment_dirs(raw_tree)[0], root, 0), layout.RADAR_T)
+    out = runner.invoke(
+        app,
+        [
+            "-w",
+            str(tmp_path / "ws"),
+            "prepare",
+            "--source",
+            "dir",
+            "--path",
+            str(root),
+            "--segment-steps",
+            "16",
+            "--min-steps",
+            "4",
+        ],
+    )
+    assert out.exit_code == InputDataError.exit_code
+    assert "every segment was rejected (missing_array)" in out.output
+
+
+def _cut_frame_times(d: Path) -> None:
+    times = np.load(d / layout.FRAME_TIMES)
+    save_array(d / layout.FRAME_TIMES, times[:40])
+
+
+def _drop_lead(d: Path) -> None:
+    t, value = np.load(d / layout.RADAR_T), np.load(d / layout.RADAR_VALUE)
+    away = np.abs(value[:, layout.RADAR_LATERAL]) > 2.0
+    save_array(d / layout.RADAR_T, t[away])
+    save_array(d / layout.RADAR_VALUE, value[away])
+
+
+def _stand_still(d: Path) -> None:
+    save_array(d / layout.SPEED_VALUE, np.zeros_like(np.load(d / layout.SPEED_VALUE)))
+
+
+def test_quality_filters_reject_short_lead_less_and_standing_segments(raw_tree, tmp_path):
+    good = factories.segment_dirs(raw_tree)[0]
+    root = tmp_path / "filtered"
+    damage = {
+        "kept": None,
+        "too_few_steps": _cut_frame_times,
+        "no_lead": _drop_lead,
+        "zero_speed": _stand_still,
+    }
+    expected = {}
+    for k, (reason, hurt) in enumerate(damage.items()):
+        segment = _clone(good, root, k)
+        if hurt:
+            hurt(segment)
+        expected[f"{segment.parent.name}/0"] = reason
+    strict = PrepareConfig(segment_steps=16, min_steps=16, max_no_lead_share=0.5)
+    result = _prepare_dir(Workspace(tmp_path / "ws"), root, config=strict)
+    rejects = pq.read_table(result.path / fmt.REJECTS).to_pylist()
+    assert {r["segment_id"]: r["reason"] for r in rejects} == {
+        sid: reason for sid, reason in expected.items() if reason != "kept"
+    }
