@@ -94,4 +94,5 @@ def test_bad_input_gives_one_line_and_the_error_exit_code(
     result = cli(*(a.format(file=path) for a in args))
     assert result.exit_code == error.exit_code, result.output
     assert message in result.stderr and "Traceback" not in result.output
-    assert len(result.stderr.strip().splitlines()) == 1
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and message in errors[0]

@@ -7,3 +7,5 @@ from pipeline.cli import demo  # noqa: F401
 from pipeline.cli import embed  # noqa: F401
 from pipeline.cli import concepts  # noqa: F401
 from pipeline.cli import train  # noqa: F401
+from pipeline.cli import clip  # noqa: F401
+from pipeline.cli import evaluate  # noqa: F401

@@ -1,0 +1,109 @@
+"""`pipeline evaluate`, `pipeline query` and `pipeline report`."""
+
+from __future__ import annotations
+
+import typer
+
+from pipeline.cli import app
+from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
+from pipeline.errors import UsageError
+
+LEVELS = "comma-separated or 'none' to skip (default: the paper's"
+
+
+def _levels(text: str | None, option: str) -> tuple[float, ...] | None:
+    """None keeps the grid's default; 'none' skips the perturbation."""
+    if text is None:
+        return None
+    if text.strip().lower() == "none":
+        return ()
+    return tuple(parse_list(text, float, option))
+
+
+@app.command("evaluate")
+@handles_errors
+def evaluate_command(
+    ctx: typer.Context,
+    run: list[str] | None = typer.Option(
+        None, "--run", help="Run id, prefix or name (repeatable; default: latest DCG and DRIVE)."
+    ),
+    split: str = typer.Option("test", help="Dataset split to evaluate on."),
+    p1: str | None = typer.Option(None, help=f"P1 image-noise sigmas, {LEVELS}: 0.03,0.08,0.1)."),
+    p2: str | None = typer.Option(None, help=f"P2 synonym rates, {LEVELS}: 0.05,0.1,0.15)."),
+    p3: str | None = typer.Option(None, help=f"P3 parameter sigmas, {LEVELS}: 0.01,0.02,0.03)."),
+    p3_draws: int | None = typer.Option(None, help="Seeded draws per P3 sigma (default: 5)."),
+    pgd: bool = typer.Option(True, "--pgd/--no-pgd", help="Embedding-space PGD attack."),
+    pgd_eps: float | None = typer.Option(
+        None, help="PGD radius (default: the run's training eps, else 0.08)."
+    ),
+    k: str | None = typer.Option(
+        None, help="Top-k sizes for the overlap, comma-separated (default: 10)."
+    ),
+    seed: int = typer.Option(0, help="Seed of the P3 draws and the PGD start."),
+    device: str = typer.Option("cpu", help="auto | cpu | cuda."),
+    batch_size: int = typer.Option(4, help="Segments per batch."),
+) -> None:
+    """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet."""
+    from training.evaluate import EvalGrid, evaluate
+
+    if batch_size < 1:
+        raise UsageError(f"--batch-size {batch_size}: must be at least 1")
+    given = {
+        "p1": _levels(p1, "--p1"),
+        "p2": _levels(p2, "--p2"),
+        "p3": _levels(p3, "--p3"),
+        "p3_draws": p3_draws,
+        "pgd_eps": pgd_eps,
+        "ks": tuple(parse_list(k, int, "--k")) if k is not None else None,
+    }
+    grid = EvalGrid(pgd=pgd, seed=seed, **{n: v for n, v in given.items() if v is not None})
+    found = evaluate(
+        workspace_of(ctx), runs=run, split=split, grid=grid, device=device, batch_size=batch_size
+    )
+    for result in found:
+        untrained = " (clip_untrained: true)" if result.clip_untrained else ""
+        out_console.print(
+            f"evaluated: run {result.run_id} ({result.stage}) on {result.split} "
+            f"in {result.seconds:.1f} s{untrained}",
+            highlight=False,
+        )
+        for line in result.lines():
+            out_console.print(line, highlight=False, soft_wrap=True)
+
+
+@app.command("query")
+@handles_errors
+def query_command(
+    ctx: typer.Context,
+    sql: str = typer.Argument(..., help="A SELECT over the results views."),
+    format: str = typer.Option("table", "--format", "-f", help="table | csv | json."),
+) -> None:
+    """Read-only SQL (DuckDB) over the results tables."""
+    from pipeline.query import format_result, run_query
+
+    text = format_result(run_query(workspace_of(ctx), sql), format)
+    typer.echo(text)
+
+
+@app.command("report")
+@handles_errors
+def report_command(
+    ctx: typer.Context,
+    runs: str | None = typer.Option(None, "--runs", help="Run ids or prefixes, comma-separated."),
+    split: str = typer.Option("test", help="Split whose results to report."),
+    k: int | None = typer.Option(
+        None, help="Top-k size to report (default: 10, else the smallest evaluated)."
+    ),
+    frames: int = typer.Option(3, help="Frames per model in the top-concepts section."),
+) -> None:
+    """Table 1 and Table 2 (Markdown), plots (PNG) and top concepts under results/report/."""
+    from pipeline.report import build_report
+
+    chosen = parse_list(runs, str, "--runs") if runs else None
+    report = build_report(workspace_of(ctx), runs=chosen, split=split, k=k, frames=frames)
+    if report.clip_untrained:
+        out_console.print("clip_untrained: true (CLIP had no pretrained weights)", highlight=False)
+    out_console.print(f"report: {report.path}", highlight=False)
+    out_console.print(f"runs: {', '.join(report.runs)}", highlight=False)
+    typer.echo(report.table1)
+    typer.echo(report.table2)

@@ -1,0 +1,335 @@
+"""`pipeline evaluate`: the perturbation grid on a tiny trained DCG and DRIVE, and its errors.
+
+`eval_workspace` builds, once per session, the toy workspace of test_train_data plus what the
+grid reads: an image cache with noisy variants at the paper's P1 sigmas, three synonym
+perturbations of the concept set (5, 10, 15 %) with text embeddings, a tiny DCG run and a DRIVE
+run fine-tuned from it. Tests copy it, so each starts without results.
+"""
+
+from __future__ import annotations
+
+import functools
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from concept_sets import registry
+from pipeline import embed
+from pipeline import results as res
+from pipeline.cli import app
+from pipeline.errors import NotFoundError, UsageError
+from pipeline.workspace import Workspace, artifact_id
+from tests.test_train_data import _identity, _model_extra, toy_workspace
+from training.config import preset_config
+from training.dcg import load_data, load_trained, train_dcg
+from training.drive import train_drive
+from training.drive_config import drive_config
+from training.eval_metrics import error_metrics, topk_overlap
+from training.evaluate import EvalGrid, evaluate, evaluate_run, latest_runs
+from training.perturbations import (
+    DEFAULT_P1,
+    DEFAULT_P2,
+    adversarial_images,
+    attack_config,
+    check_levels,
+    with_parameter_noise,
+)
+
+runner = CliRunner()
+SMALL = {"train": 4, "validation": 2, "test": 2}
+STEPS = 20
+K = 3
+FAST = EvalGrid(p3_draws=2, ks=(K, 5))
+
+
+@dataclass(frozen=True)
+class EvalToy:
+    """A copy of the session's evaluation workspace and the ids in it."""
+
+    ws: Workspace
+    embeddings: str
+    concepts: str
+    perturbed: dict[float, str]
+    dcg: str
+    drive: str
+
+
+def _noisy_cache(ws: Workspace, clean_id: str, sigmas: tuple[float, ...]) -> str:
+    """A copy of an image cache that also holds noisy variants at the given sigmas."""
+    source = ws.path(embed.KIND, clean_id)
+    extra = ws.manifest(embed.KIND, clean_id).extra
+    params = {"content": embed.IMAGE, "clip": _identity("toy-clip"), "sigmas": list(sigmas)}
+    image_id = artifact_id(embed.KIND, {"dataset": extra["dataset"]}, params, 1)
+    rng = np.random.default_rng(11)
+    with ws.publishing(
+        embed.KIND,
+        image_id,
+        inputs={"dataset": extra["dataset"]},
+        parameters=params,
+        schema_version=embed.SCHEMA_VERSION,
+    ) as (staging, manifest):
+        shutil.copytree(source / embed.INDEX_DIR, staging / embed.INDEX_DIR)
+        (staging / embed.IMAGE_DIR).mkdir()
+        for split in extra["splits"]:
+            clean = np.load(source / embed.image_file(split)).astype(np.float32)
+            np.save(staging / embed.image_file(split), clean.astype(embed.DTYPE))
+            for sigma in sigmas:
+                noisy = clean + 3 * sigma * rng.normal(size=clean.shape)
+                noisy /= np.linalg.norm(noisy, axis=1, keepdims=True)
+                np.save(staging / embed.image_file(split, sigma), noisy.astype(embed.DTYPE))
+        manifest.extra = {**extra, "sigmas": list(sigmas)}
+    return image_id
+
+
+def _perturbed_set(ws: Workspace, base: str, text_id: str, rate: float) -> str:
+    """A 'perturb' set of base with int(rate * 20) changed lines, and its text embeddings."""
+    statements = registry.load_statements(ws, base)
+    changed = int(rate * 20)
+    statements = [
+        s.replace("toy", "plaything") if i < changed else s for i, s in enumerate(statements)
+    ]
+    set_id = registry.publish_set(
+        ws,
+        statements,
+        operation="perturb",
+        parent=base,
+        parameters={"rate": rate, "seed": 0, "count": changed},
+    ).id
+    text = embed.load_text_embeddings(ws, text_id).float().numpy().copy()
+    text[:changed] += np.random.default_rng(changed).normal(scale=0.5, size=text[:changed].shape)
+    text /= np.linalg.norm(text, axis=1, keepdims=True)
+    perturbed_text = embed.text_cache_id(set_id, _identity("toy-clip"))
+    params = {"content": embed.TEXT, "clip": _identity("toy-clip")}
+    with ws.publishing(
+        embed.KIND,
+        perturbed_text,
+        inputs={"concepts": set_id},
+        parameters=params,
+        schema_version=embed.SCHEMA_VERSION,
+    ) as (staging, manifest):
+        np.save(staging / embed.TEXT_FILE, text.astype(embed.DTYPE))
+        manifest.extra = {**_model_extra("toy-clip"), "content": embed.TEXT, "concept_set": set_id}
+    return set_id
+
+
+@functools.cache
+def _session_toy() -> EvalToy:
+    root = Path(tempfile.mkdtemp(prefix="pipeline-test-eval-")) / "ws"
+    toy = toy_workspace(root, splits=SMALL, steps=STEPS)
+    image_id = _noisy_cache(toy.ws, toy.embeddings, DEFAULT_P1)
+    perturbed = {r: _perturbed_set(toy.ws, toy.concepts, toy.text, r) for r in DEFAULT_P2}
+    tiny = {"d_model": 16, "heads": 2, "ffn": 32, "head_hidden": 16, "layers": 1}
+    config = preset_config("demo", epochs=2, num_threads=1, **tiny)
+    dcg = train_dcg(toy.ws, embeddings=image_id, concepts=toy.concepts, config=config)
+    drive_cfg = drive_config("demo", epochs=1, adapter_hidden=8, k1=K, k2=K, num_threads=1)
+    drive = train_drive(toy.ws, from_run=dcg.run_id, config=drive_cfg)
+    return EvalToy(toy.ws, image_id, toy.concepts, perturbed, dcg.run_id, drive.run_id)
+
+
+@pytest.fixture
+def etoy(tmp_path: Path) -> EvalToy:
+    """A private copy of the evaluation workspace."""
+    toy = _session_toy()
+    shutil.copytree(toy.ws.root, tmp_path / "ws")
+    return EvalToy(Workspace(tmp_path / "ws"), *list(toy.__dict__.values())[1:])
+
+
+def _metrics(ws: Workspace):
+    return pq.read_table(res.table_path(ws, "metrics")).to_pylist()
+
+
+def _value(rows, perturbation, task, metric, level=None, k=None, draw=0):
+    found = [
+        r["value"]
+        for r in rows
+        if r["perturbation"] == perturbation
+        and r["task"] == task
+        and r["metric"] == metric
+        and r["k"] == k
+        and r["draw"] == draw
+        and (level is None or abs(r["level"] - level) < 1e-9)
+    ]
+    assert len(found) == 1, (perturbation, task, metric, level, k, draw, found)
+    return found[0]
+
+
+def test_grid_writes_every_condition_with_counts(etoy):
+    result = evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
+    rows = _metrics(etoy.ws)
+    conditions = {(r["perturbation"], r["level"], r["draw"]) for r in rows}
+    expected = {("clean", 0.0, 0), ("pgd", 0.08, 0)}
+    expected |= {("p1", s, 0) for s in DEFAULT_P1} | {("p2", r, 0) for r in DEFAULT_P2}
+    expected |= {("p3", s, d) for s in (0.01, 0.02, 0.03) for d in range(2)}
+    assert conditions == expected
+    data = load_data(etoy.ws, load_trained(etoy.ws, etoy.dcg).inputs, "test", 240)
+    with_lead = int(np.isfinite(data.signals[:, 1]).sum())
+    clean_distance = [r for r in rows if r["perturbation"] == "clean" and r["task"] == "distance"]
+    assert {r["metric"] for r in clean_distance} == {"mae", "bias", "mean_error", "rmse"}
+    assert {r["n"] for r in clean_distance} == {with_lead} and with_lead < data.rows
+    assert _value(rows, "clean", "angle", "mae") == pytest.approx(
+        result.summary["clean"]["angle mae"]
+    )
+    # DCG's g has no trained parameters: parameter noise cannot move its concepts
+    assert _value(rows, "p3", "concepts", "overlap", 0.03, K, 1) == 1.0
+    assert _value(rows, "p1", "concepts", "overlap", 0.1, K) < 1.0
+    assert _value(rows, "p2", "concepts", "overlap", 0.15, K) < 1.0
+    assert not [r for r in rows if r["metric"] == "teacher_overlap"]
+
+
+def test_metrics_agree_with_stored_predictions(etoy):
+    evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
+    from pipeline.query import run_query
+
+    found = run_query(
+        etoy.ws,
+        "select m.value, p.mae, p.frames, m.n from metrics m join ("
+        " select perturbation, level, task, avg(abs(prediction - target)) mae,"
+        " count(target) frames from predictions where condition = 'p1:0.08' group by all) p"
+        " using (perturbation, level, task) where m.metric = 'mae'",
+    )
+    assert len(found.rows) == 2
+    for value, mae, frames, n in found.rows:
+        assert value == pytest.approx(mae, rel=1e-5) and frames == n
+    topk = run_query(etoy.ws, "select count(*), count(distinct condition) from concept_topk")
+    frames = load_data(etoy.ws, load_trained(etoy.ws, etoy.dcg).inputs, "test", 240).rows
+    conditions = 1 + 3 + 3 + 3 * 2 + 1
+    assert topk.rows[0] == (conditions * frames * 5, conditions)
+
+
+def test_reevaluation_replaces_the_runs_rows(etoy):
+    evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
+    counts = {n: pq.read_metadata(res.table_path(etoy.ws, n)).num_rows for n in res.TABLES}
+    evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
+    again = {n: pq.read_metadata(res.table_path(etoy.ws, n)).num_rows for n in res.TABLES}
+    assert again == counts and counts["runs"] == 1
+
+
+def test_drive_run_gets_teacher_overlap_and_parameter_noise_moves_its_concepts(etoy):
+    evaluate_run(etoy.ws, etoy.drive, grid=FAST)
+    rows = _metrics(etoy.ws)
+    assert 0 <= _value(rows, "clean", "concepts", "teacher_overlap", k=K) <= 1
+    assert _value(rows, "p3", "concepts", "overlap", 0.03, K, 0) < 1.0
+    run = pq.read_table(res.table_path(etoy.ws, "runs")).to_pylist()[0]
+    assert run["stage"] == "drive" and run["parent_run"] == etoy.dcg
+    assert run["losses"] == "ci,si,co,so" and run["clip_untrained"] is True
+
+
+def test_bare_evaluate_takes_latest_dcg_and_drive(etoy):
+    assert latest_runs(etoy.ws) == [etoy.dcg, etoy.drive]
+    grid = EvalGrid(p1=(0.08,), p2=(), p3=(), pgd=False, ks=(K,))
+    done = evaluate(etoy.ws, grid=grid)
+    assert [d.run_id for d in done] == [etoy.dcg, etoy.drive]
+
+
+def test_cli_evaluate_then_query(etoy):
+    args = ["--workspace", str(etoy.ws.root), "evaluate", "--run", etoy.dcg[:6], "--p2", "none"]
+    result = runner.invoke(app, [*args, "--p3", "0.02", "--p3-draws", "2", "--k", "3"])
+    assert result.exit_code == 0, result.output
+    assert f"evaluated: run {etoy.dcg}" in result.output
+    query = "select count(*) as n from metrics where perturbation='p1'"
+    found = runner.invoke(app, ["--workspace", str(etoy.ws.root), "query", query, "-f", "csv"])
+    assert found.exit_code == 0 and int(found.output.split()[1]) > 0
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "needle"),
+    [
+        ("--p1", "1.5", "--p1 level 1.5 is out of range"),
+        ("--p2", "1", "--p2 level 1 is out of range"),
+        ("--p3", "0", "--p3 level 0 is out of range"),
+        ("--pgd-eps", "-0.1", "--pgd-eps level -0.1 is out of range"),
+        ("--k", "9", "--k 9 is outside 1..8"),
+        ("--p3-draws", "0", "--p3-draws 0"),
+    ],
+)
+def test_bad_levels_are_one_line_usage_errors(etoy, option, value, needle):
+    args = ["--workspace", str(etoy.ws.root), "evaluate", "--run", etoy.dcg, option, value]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert needle in result.output and len(result.output.strip().splitlines()) == 1
+    assert not res.results_dir(etoy.ws).exists()
+
+
+def test_unknown_run_is_not_found(etoy):
+    result = runner.invoke(app, ["--workspace", str(etoy.ws.root), "evaluate", "--run", "nope"])
+    assert result.exit_code == 3 and "no run 'nope'" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_deleted_concept_set_is_a_clear_error(etoy):
+    shutil.rmtree(etoy.ws.path("concepts", etoy.concepts))
+    with pytest.raises(NotFoundError, match=f"concept set {etoy.concepts}, which is no longer"):
+        evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
+
+
+def test_missing_pieces_fail_before_work_and_name_the_fix(etoy):
+    with pytest.raises(NotFoundError, match=r"no noise sigma 0\.05"):
+        evaluate_run(etoy.ws, etoy.dcg, grid=EvalGrid(p1=(0.05,), ks=(K,)))
+    with pytest.raises(NotFoundError, match="pipeline concepts perturb --source"):
+        evaluate_run(etoy.ws, etoy.dcg, grid=EvalGrid(p2=(0.2,), ks=(K,)))
+    assert not res.results_dir(etoy.ws).exists()
+
+
+def test_check_levels_sorts_and_dedups():
+    assert check_levels("p1", [0.1, 0.03, 0.1]) == (0.03, 0.1)
+    with pytest.raises(UsageError):
+        check_levels("p2", [float("nan")])
+
+
+def test_parameter_noise_is_seeded_per_draw_and_leaves_buffers(etoy):
+    model = load_trained(etoy.ws, etoy.drive).model
+    a = with_parameter_noise(model, 0.02, seed=0, draw=0)
+    b = with_parameter_noise(model, 0.02, seed=0, draw=0)
+    c = with_parameter_noise(model, 0.02, seed=0, draw=1)
+    pa_, pb, pc = (dict(m.named_parameters()) for m in (a, b, c))
+    name = "g.adapter.down.weight"
+    assert torch.equal(pa_[name], pb[name]) and not torch.equal(pa_[name], pc[name])
+    delta = (pa_[name] - dict(model.named_parameters())[name]).detach().std()
+    assert 0.015 < float(delta) < 0.025
+    assert torch.equal(a.g.text, model.g.text) and torch.equal(a.signal_std, model.signal_std)
+
+
+def test_pgd_stays_in_the_ball_and_changes_concepts(etoy):
+    trained = load_trained(etoy.ws, etoy.dcg)
+    data = load_data(etoy.ws, trained.inputs, "test", 240)
+    config = attack_config({}, 0.05, K)
+    adversarial = adversarial_images(trained.model, data, config, seed=0, batch_size=4)
+    norms = np.linalg.norm(adversarial - np.asarray(data.images, np.float32), axis=1)
+    assert norms.max() <= 0.05 + 1e-5 and norms.min() > 0
+    with torch.no_grad():
+        clean = trained.model.g(torch.from_numpy(np.asarray(data.images, np.float32))).numpy()
+        moved = trained.model.g(torch.from_numpy(adversarial)).numpy()
+    assert topk_overlap(clean, moved, K).mean() <= 1.0
+    assert np.abs(clean - moved).max() > 0
+
+
+def test_attack_config_keeps_a_drive_runs_embedding_eps():
+    saved = {"drive": {"pgd_eps": 0.05, "pgd_space": "embedding", "pgd_steps": 3}}
+    assert attack_config(saved, None, 4).pgd_eps == 0.05
+    assert attack_config(saved, None, 4).pgd_steps == 3
+    assert attack_config({"drive": {"pgd_eps": 0.3, "pgd_space": "pixel"}}, None, 4).pgd_eps == 0.08
+
+
+def test_error_metrics_exclude_missing_and_report_absolute_bias():
+    pred = np.array([1.0, 2.0, 5.0, 7.0])
+    target = np.array([2.0, 4.0, np.nan, 6.0])
+    found = error_metrics(pred, target)
+    assert found["n"] == 3
+    assert found["mae"] == pytest.approx(4 / 3)
+    assert found["mean_error"] == pytest.approx(-2 / 3) and found["bias"] == pytest.approx(2 / 3)
+    assert found["rmse"] == pytest.approx(np.sqrt(6 / 3))
+
+
+def test_topk_overlap_counts_shared_indices():
+    a = np.array([[4.0, 3.0, 2.0, 1.0], [1.0, 2.0, 3.0, 4.0]])
+    b = np.array([[4.0, 1.0, 3.0, 2.0], [4.0, 3.0, 2.0, 1.0]])
+    assert topk_overlap(a, a, 2).tolist() == [1.0, 1.0]
+    assert topk_overlap(a, b, 2).tolist() == [0.5, 0.0]
+    assert topk_overlap(a, b, 4).tolist() == [1.0, 1.0]

@@ -1,0 +1,178 @@
+"""Results tables: schemas, replace-per-key appends, schema refusal, and the DuckDB views.
+
+`metric_rows` and `write_sample` make small hand-made results (two runs, DCG and DRIVE) that the
+query and report tests share.
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline import results as res
+from pipeline.errors import InputDataError
+from pipeline.workspace import Workspace
+
+DCG, DRIVE = "dcg0000000000001", "drive000000000002"
+SET = "set0000000000001"
+
+
+def metric_rows(run_id: str, *, split: str = "test", scale: float = 1.0) -> list[dict]:
+    """Clean, P1 at two sigmas, P3 with two draws: MAE per task and V_10 for each."""
+    rows = []
+    conditions = [("clean", 0.0, 0), ("p1", 0.03, 0), ("p1", 0.08, 0)]
+    conditions += [("p3", 0.01, 0), ("p3", 0.01, 1)]
+    for i, (perturbation, level, draw) in enumerate(conditions):
+        base = {"run_id": run_id, "split": split, "perturbation": perturbation}
+        base.update(level=level, draw=draw)
+        rows.append(
+            {
+                **base,
+                "task": "angle",
+                "metric": "mae",
+                "k": None,
+                "value": scale * (2.0 + i),
+                "n": 40,
+            }
+        )
+        rows.append(
+            {
+                **base,
+                "task": "distance",
+                "metric": "mae",
+                "k": None,
+                "value": scale * (5.0 + i),
+                "n": 30,
+            }
+        )
+        if perturbation != "clean":
+            rows.append(
+                {
+                    **base,
+                    "task": "concepts",
+                    "metric": "overlap",
+                    "k": 10,
+                    "value": 1.0 - 0.1 * i,
+                    "n": 40,
+                }
+            )
+    return rows
+
+
+def run_row(run_id: str, stage: str, *, losses: str | None = None, untrained: bool = True):
+    return {
+        "run_id": run_id,
+        "stage": stage,
+        "task": "multitask",
+        "losses": losses,
+        "concepts": SET,
+        "clip": "tiny",
+        "clip_untrained": untrained,
+        "parent_run": DCG if stage == "drive" else None,
+        "seed": 0,
+        "split": "test",
+    }
+
+
+def topk_rows(run_id: str) -> list[dict]:
+    rows = []
+    for frame in range(4):
+        for rank in (1, 2):
+            rows.append(
+                {
+                    "run_id": run_id,
+                    "split": "test",
+                    "condition": "clean",
+                    "perturbation": "clean",
+                    "level": 0.0,
+                    "draw": 0,
+                    "segment_id": "d|r/0",
+                    "frame_index": frame,
+                    "concept_set": SET,
+                    "rank": rank,
+                    "concept_index": (frame + rank) % 3,
+                    "score": 30.0 - rank,
+                }
+            )
+    return rows
+
+
+def concept_rows() -> list[dict]:
+    statements = ["a photo of a truck", "a photo of a curve", "a photo of rain"]
+    return [
+        {"set_id": SET, "concept_index": i, "statement": s, "operation": "shipped"}
+        for i, s in enumerate(statements)
+    ]
+
+
+def write_sample(ws: Workspace, *, untrained: bool = True) -> None:
+    """Two evaluated runs (DCG and DRIVE with all four losses) with metrics and top concepts."""
+    res.replace_rows(ws, "metrics", metric_rows(DCG) + metric_rows(DRIVE, scale=0.9))
+    res.replace_rows(ws, "concept_topk", topk_rows(DCG) + topk_rows(DRIVE))
+    res.replace_rows(ws, "concepts", concept_rows())
+    res.replace_rows(
+        ws,
+        "runs",
+        [
+            run_row(DCG, "dcg", untrained=untrained),
+            run_row(DRIVE, "drive", losses="ci,si,co,so", untrained=untrained),
+        ],
+    )
+
+
+def test_replace_rows_replaces_only_the_matching_run_and_split(tmp_path):
+    ws = Workspace(tmp_path)
+    res.replace_rows(ws, "metrics", metric_rows(DCG) + metric_rows(DRIVE))
+    res.replace_rows(ws, "metrics", metric_rows(DCG, split="validation"))
+    total = res.replace_rows(ws, "metrics", metric_rows(DCG, scale=2.0))
+    table = res.read_table(ws, "metrics").to_pylist()
+    per_run = len(metric_rows(DCG))
+    assert total == len(table) == 3 * per_run
+    dcg_test = [r for r in table if r["run_id"] == DCG and r["split"] == "test"]
+    assert len(dcg_test) == per_run and max(r["value"] for r in dcg_test) == 2.0 * 9.0
+    assert len([r for r in table if r["run_id"] == DRIVE]) == per_run
+    assert not list(res.results_dir(ws).glob(".*tmp*"))
+
+
+def test_tables_carry_the_schema_and_version(tmp_path):
+    ws = Workspace(tmp_path)
+    write_sample(ws)
+    res.replace_rows(ws, "predictions", res.PREDICTIONS_SCHEMA.empty_table())
+    for name, spec in res.TABLES.items():
+        path = res.table_path(ws, name)
+        schema = pq.read_schema(path)
+        assert schema.remove_metadata().equals(spec.schema), name
+        assert schema.metadata[res.VERSION_KEY] == str(res.SCHEMA_VERSION).encode()
+
+
+def test_a_file_of_another_schema_is_refused(tmp_path):
+    ws = Workspace(tmp_path)
+    res.results_dir(ws).mkdir(parents=True)
+    pq.write_table(pa.table({"run_id": ["x"]}), res.table_path(ws, "metrics"))
+    with pytest.raises(InputDataError, match="another results schema"):
+        res.replace_rows(ws, "metrics", metric_rows(DCG))
+    with pytest.raises(InputDataError, match="another results schema"):
+        res.connect(ws)
+
+
+def test_views_exist_even_without_files_and_summary_averages_draws(tmp_path):
+    ws = Workspace(tmp_path)
+    con = res.connect(ws)
+    for name in (*res.TABLES, "metric_summary"):
+        assert con.execute(f"select count(*) from {name}").fetchone() == (0,)
+    con.close()
+    write_sample(ws)
+    con = res.connect(ws)
+    value, std, draws = con.execute(
+        "select value, std, draws from metric_summary where run_id = ? and perturbation = 'p3'"
+        " and task = 'angle'",
+        [DCG],
+    ).fetchone()
+    assert (value, draws) == (pytest.approx(5.5), 2) and std == pytest.approx(0.7071, abs=1e-3)
+
+
+def test_condition_names():
+    assert res.condition_name("clean", 0.0) == "clean"
+    assert res.condition_name("p1", 0.08) == "p1:0.08"
+    assert res.condition_name("p3", 0.01, 2) == "p3:0.01#2"
