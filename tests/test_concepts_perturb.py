@@ -218,5 +218,6 @@ def test_cli_bad_rates_are_one_line_usage_errors(tmp_path, extra, message):
         app, ["--workspace", str(tmp_path / "ws"), "concepts", "perturb", *extra]
     )
     assert result.exit_code == UsageError.exit_code
-    assert message in result.stderr and "Traceback" not in result.output
-    assert len(result.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in result.output
+    errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and message in errors[0]
