@@ -1,21 +1,42 @@
-"""`pipeline demo`: every stage that exists, end to end, on synthetic data on a laptop CPU."""
+"""`pipeline demo`: every stage end to end on synthetic data on a laptop CPU.
+
+prepare (synthetic) -> concepts perturb (5/10/15 %) -> embed (tiny CLIP) -> DCG -> DRIVE and
+its ablation -> evaluate -> report -> a DuckDB query. Every stage is content-addressed, so a
+second demo reuses what the first one made.
+"""
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
 
-import duckdb
-
-from pipeline import dataset_format as fmt
+from concept_sets.perturb import perturb_sets
+from concept_sets.registry import resolve_set
+from pipeline.embed import embed
 from pipeline.prepare import PrepareResult, prepare
 from pipeline.prepare_segment import PrepareConfig
+from pipeline.query import format_result, run_query
+from pipeline.report import Report, build_report
 from pipeline.sources import SourceSpec
 from pipeline.workspace import Workspace
+from training.config import preset_config
+from training.dcg import train_dcg
+from training.drive import train_drive
+from training.drive_config import drive_config
+from training.evaluate import evaluate
 
 log = logging.getLogger(__name__)
 
 DEMO_NAME = "demo"
+STUDY_RATES = (0.05, 0.1, 0.15)
+ABLATION = {"A": (), "A+Ci+Si": ("ci", "si"), "A+Co+So": ("co", "so")}
+DEMO_QUERY = (
+    "select r.stage, r.losses, m.perturbation, m.level, m.task, m.metric, m.k, "
+    "round(avg(m.value), 3) as value, sum(m.n) as n "
+    "from metrics m join runs r using (run_id) "
+    "where m.perturbation = 'p1' and m.metric in ('mae', 'overlap') "
+    "group by all order by r.stage, r.losses, m.task, m.metric, m.level"
+)
 
 
 @dataclass(frozen=True)
@@ -26,46 +47,71 @@ class DemoConfig:
     seconds: float = 60.0
     seed: int = 0
     workers: int = 2
+    clip: str = "tiny"
 
 
 @dataclass
 class DemoSummary:
-    """What the demo made, and the query it ran over the prepared frames."""
+    """What the demo made: every id, the report and the query it ran."""
 
     dataset: PrepareResult
-    query: str = ""
-    query_result: str = ""
     ids: dict[str, str] = field(default_factory=dict)
-
-
-def frames_query(dataset_dir: str) -> str:
-    """A DuckDB query over the prepared shards: frames, lead coverage and speed per split."""
-    return (
-        "select split, count(distinct segment_id) as segments, count(*) as frames, "
-        "round(avg(speed_mps), 2) as mean_speed_mps, "
-        "round(avg(case when lead_distance_m is null then 0 else 1 end), 3) as lead_share, "
-        "round(avg(abs(steering_angle_deg)), 2) as mean_abs_steering_deg "
-        f"from read_parquet('{dataset_dir}/{fmt.DATA_DIR}/*.parquet') group by split order by split"
-    )
+    report: Report | None = None
+    query: str = DEMO_QUERY
+    query_result: str = ""
+    clip_untrained: bool = True
 
 
 def run_demo(ws: Workspace, *, config: DemoConfig | None = None) -> DemoSummary:
-    """Prepare a synthetic dataset, then run each later stage on it."""
+    """Run every stage on a synthetic dataset and return what each made."""
     config = config or DemoConfig()
+    source = SourceSpec(
+        kind="synthetic",
+        segments=config.segments,
+        seed=config.seed,
+        seconds=config.seconds,
+        workers=config.workers,
+    )
+    steps = min(PrepareConfig.segment_steps, round(config.seconds * PrepareConfig.fps))
     dataset = prepare(
         ws,
-        source=SourceSpec(
-            kind="synthetic",
-            segments=config.segments,
-            seed=config.seed,
-            seconds=config.seconds,
-            workers=config.workers,
-        ),
-        config=PrepareConfig(),
+        source=source,
+        config=PrepareConfig(segment_steps=steps, min_steps=steps),
         workers=config.workers,
         name=DEMO_NAME,
     )
     summary = DemoSummary(dataset, ids={"dataset": dataset.dataset_id})
-    summary.query = frames_query(str(dataset.path))
-    summary.query_result = str(duckdb.sql(summary.query))
+    base = resolve_set(ws, "base")
+    perturbed = perturb_sets(ws, source=base, rates=STUDY_RATES, seed=config.seed)
+    summary.ids["concepts"] = base
+    summary.ids.update({f"concepts p2 {p.rate:g}": p.id for p in perturbed})
+    embedded = embed(
+        ws,
+        dataset=dataset.dataset_id,
+        clip=config.clip,
+        concepts=[base, *(p.id for p in perturbed)],
+        name=DEMO_NAME,
+    )
+    summary.clip_untrained = embedded.clip_untrained
+    summary.ids["embeddings"] = embedded.image_id
+    dcg = train_dcg(
+        ws,
+        dataset=dataset.dataset_id,
+        embeddings=embedded.image_id,
+        concepts=base,
+        config=preset_config("demo"),
+        name="demo-dcg",
+    )
+    summary.ids["dcg"] = dcg.run_id
+    drive = train_drive(ws, from_run=dcg.run_id, preset="demo", name="demo-drive")
+    summary.ids["drive"] = drive.run_id
+    runs = [dcg.run_id, drive.run_id]
+    for row, losses in ABLATION.items():
+        ablated = train_drive(ws, from_run=dcg.run_id, config=drive_config("demo", losses=losses))
+        summary.ids[f"drive {row}"] = ablated.run_id
+        runs.append(ablated.run_id)
+    split = "test" if dataset.frames.get("test") else "validation"
+    evaluate(ws, runs=runs, split=split)
+    summary.report = build_report(ws, runs=runs, split=split)
+    summary.query_result = format_result(run_query(ws, DEMO_QUERY), "table")
     return summary
