@@ -90,7 +90,7 @@ def train_command(
     pgd_alpha: float | None = typer.Option(None, help="DRIVE: PGD step size [0.001]."),
     pgd_eps: float | None = typer.Option(None, help="DRIVE: PGD ball radius [0.08]."),
     pgd_space: str | None = typer.Option(None, help="DRIVE: embedding | pixel."),
-    pgd_norm: str | None = typer.Option(None, help="DRIVE: l2 | linf [by space]."),
+    pgd_norm: str | None = typer.Option(None, help="DRIVE: l2 | linf (default by space)."),
     pgd_init: str | None = typer.Option(None, help="DRIVE: PGD start, random | zero."),
     name: str | None = typer.Option(None, help="Alias for the run (all: DRIVE's gets -drive)."),
 ) -> None:
