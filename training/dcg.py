@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import torch
 
@@ -38,6 +39,7 @@ from training.predict import Predictions, predict
 log = logging.getLogger(__name__)
 
 STAGE = "dcg"
+R = TypeVar("R")
 
 
 @dataclass
@@ -141,11 +143,24 @@ def train_dcg(
     run_id = runs.run_id(STAGE, inputs.ids(), config.id_params())
     if resume is not None and run_id != found.id:
         raise InputDataError(f"run {found.id}'s inputs changed since it started; start a new run")
+    return cached_or_trained(
+        ws, run_id, name, _finished, lambda: _train(ws, run_id, inputs, config)
+    )
+
+
+def cached_or_trained(
+    ws: Workspace,
+    run_id: str,
+    name: str | None,
+    finished: Callable[[Workspace, str], R],
+    train: Callable[[], R],
+) -> R:
+    """The finished run `run_id` (a cache hit) or train()'s new one; aliased as `name` if given."""
     if ws.exists(runs.KIND, run_id):
         log.info("cache hit: run %s", run_id)
-        result = _finished(ws, run_id)
+        result = finished(ws, run_id)
     else:
-        result = _train(ws, run_id, inputs, config)
+        result = train()
     if name:
         ws.set_alias(runs.KIND, name, run_id)
     return result

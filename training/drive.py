@@ -22,7 +22,6 @@ and teacher, on the validation split).
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -51,8 +50,6 @@ from training.losses import supervised_terms
 from training.model import DCGModel
 from training.pgd import pgd
 
-log = logging.getLogger(__name__)
-
 STAGE = "drive"
 TOTAL = "val_drive_loss"
 VAL_SEED_OFFSET = 7919  # the validation attack's own generator: same start every epoch
@@ -80,6 +77,28 @@ def resolve_teacher(ws: Workspace, ref: str = LATEST) -> str:
     return run.id
 
 
+def config_terms(
+    config: DriveConfig,
+    terms: tuple[str, ...],
+    valid: Tensor,
+    *,
+    student: tuple[Tensor, dict[str, Tensor]],
+    teacher: tuple[Tensor, dict[str, Tensor]] | None = None,
+    perturbed: tuple[Tensor, dict[str, Tensor]] | None = None,
+) -> dict[str, Tensor]:
+    """dependability_terms with the config's top-k sizes (k1, k2) and output divergence."""
+    return dependability_terms(
+        terms,
+        valid=valid,
+        k1=config.k1,
+        k2=config.k2,
+        kind=config.divergence,
+        student=student,
+        teacher=teacher,
+        perturbed=perturbed,
+    )
+
+
 def attack(
     model: DCGModel,
     view: View,
@@ -97,15 +116,7 @@ def attack(
 
     def objective(delta: Tensor) -> Tensor:
         moved = model(view.embed(x + delta, batch.valid), batch.signals, batch.valid)
-        found = dependability_terms(
-            terms,
-            valid=batch.valid,
-            k1=config.k1,
-            k2=config.k2,
-            kind=config.divergence,
-            student=reference,
-            perturbed=moved,
-        )
+        found = config_terms(config, terms, batch.valid, student=reference, perturbed=moved)
         return torch.stack(list(found.values())).sum()
 
     delta = pgd(
@@ -151,12 +162,10 @@ class DriveLoss:
             moved = self.view.embed(x + delta, batch.valid)
             perturbed = model(moved, batch.signals, batch.valid)
         terms.update(
-            dependability_terms(
+            config_terms(
+                self.config,
                 active,
-                valid=batch.valid,
-                k1=self.config.k1,
-                k2=self.config.k2,
-                kind=self.config.divergence,
+                batch.valid,
                 student=output,
                 teacher=teacher,
                 perturbed=perturbed,
@@ -198,15 +207,8 @@ def dependability_metrics(
             clean = model(view.embed(x, batch.valid), batch.signals, batch.valid)
             moved = model(view.embed(x + delta, batch.valid), batch.signals, batch.valid)
             reference = teacher(batch.images, batch.signals, batch.valid)
-        found = dependability_terms(
-            LOSS_NAMES,
-            valid=batch.valid,
-            k1=config.k1,
-            k2=config.k2,
-            kind=config.divergence,
-            student=clean,
-            teacher=reference,
-            perturbed=moved,
+        found = config_terms(
+            config, LOSS_NAMES, batch.valid, student=clean, teacher=reference, perturbed=moved
         )
         found["topk_teacher"] = topk_overlap(
             reference.concepts, clean.concepts, config.k1, batch.valid
@@ -399,14 +401,9 @@ def train_drive(
     config = config.validate(trained.model.spec.concepts)
     inputs = trained.inputs
     run_id = runs.run_id(STAGE, {**inputs.ids(), "teacher": teacher_id}, config.id_params())
-    if ws.exists(runs.KIND, run_id):
-        log.info("cache hit: run %s", run_id)
-        result = _finished(ws, run_id)
-    else:
-        result = _train(ws, run_id, trained, config)
-    if name:
-        ws.set_alias(runs.KIND, name, run_id)
-    return result
+    return dcg.cached_or_trained(
+        ws, run_id, name, _finished, lambda: _train(ws, run_id, trained, config)
+    )
 
 
 def _views(ws: Workspace, trained: dcg.TrainedModel, config: DriveConfig, train, val):

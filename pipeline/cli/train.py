@@ -102,6 +102,15 @@ def train_command(
     if stage not in STAGES:
         raise UsageError(f"--stage must be one of {', '.join(STAGES)}, not {stage!r}")
     ws = workspace_of(ctx)
+    shared = {
+        "lr": lr,
+        "weight_decay": weight_decay,
+        "batch_size": batch_size,
+        "epochs": epochs,
+        "seed": seed,
+        "device": device,
+        "num_threads": threads,
+    }
     drive = None
     if stage != "dcg":
         from training.drive_config import drive_config  # torch loads only when a command trains
@@ -124,13 +133,7 @@ def train_command(
             pgd_space=pgd_space,
             pgd_norm=pgd_norm,
             pgd_init=pgd_init,
-            lr=lr,
-            weight_decay=weight_decay,
-            batch_size=batch_size,
-            epochs=epochs,
-            seed=seed,
-            device=device,
-            num_threads=threads,
+            **shared,
         )
     if stage == "drive":
         from training.drive import train_drive
@@ -150,13 +153,7 @@ def train_command(
         dropout=dropout,
         angle_weight=angle_weight,
         distance_weight=distance_weight,
-        lr=lr,
-        weight_decay=weight_decay,
-        batch_size=batch_size,
-        epochs=epochs,
-        seed=seed,
-        device=device,
-        num_threads=threads,
+        **shared,
     )
     from training.dcg import train_dcg  # torch loads only when a command trains
 
