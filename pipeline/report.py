@@ -44,7 +44,7 @@ ABLATIONS = {"": "A", "ci,si": "A+Ci+Si", "co,so": "A+Co+So", "ci,si,co,so": "al
 STAGE_LABELS = {"dcg": "DCG", "drive": "DRIVE"}
 TASKS = ("angle", "distance", "multitask")
 PLOTTED = (res.P1, res.P2, res.P3)
-LEVEL_NAMES = {res.P1: "σ", res.P2: "rate", res.P3: "σ", res.PGD: "ε"}
+LEVEL_NAMES = {res.P1: "σ", res.P2: "rate", res.P2_RETRAIN: "rate", res.P3: "σ", res.PGD: "ε"}
 DASH = "–"
 UNTRAINED_NOTE = (
     "**clip_untrained**: the CLIP model had no pretrained weights, so concept scores and "

@@ -40,9 +40,10 @@ KEY_SEPARATOR = "\x1f"
 CLEAN = "clean"
 P1 = "p1"
 P2 = "p2"
+P2_RETRAIN = "p2_retrain"
 P3 = "p3"
 PGD = "pgd"
-PERTURBATIONS = (CLEAN, P1, P2, P3, PGD)
+PERTURBATIONS = (CLEAN, P1, P2, P2_RETRAIN, P3, PGD)
 # Values of the `task` and `metric` columns of `metrics`.
 CONCEPTS_TASK = "concepts"
 REGRESSION_METRICS = ("mae", "bias", "mean_error", "rmse")

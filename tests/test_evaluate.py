@@ -11,7 +11,7 @@ from __future__ import annotations
 import functools
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -333,3 +333,31 @@ def test_topk_overlap_counts_shared_indices():
     assert topk_overlap(a, a, 2).tolist() == [1.0, 1.0]
     assert topk_overlap(a, b, 2).tolist() == [0.5, 0.0]
     assert topk_overlap(a, b, 4).tolist() == [1.0, 1.0]
+
+
+def test_p2_retrain_trains_a_fresh_dcg_per_perturbed_set(etoy):
+    grid = EvalGrid(p1=(), p2=(0.15,), p3=(), pgd=False, ks=(K,), p2_mode="retrain")
+    runs_before = {m.id for m in etoy.ws.manifests("run")}
+    evaluate_run(etoy.ws, etoy.dcg, grid=grid)
+    fresh = [m for m in etoy.ws.manifests("run") if m.id not in runs_before]
+    assert len(fresh) == 1
+    assert fresh[0].inputs["concepts"] == etoy.perturbed[0.15]
+    dcg_config = load_trained(etoy.ws, etoy.dcg)
+    retrained = load_trained(etoy.ws, fresh[0].id)
+    assert retrained.model.spec == dcg_config.model.spec
+    rows = _metrics(etoy.ws)
+    perturbations = {r["perturbation"] for r in rows}
+    assert perturbations == {"clean", "p2_retrain"}
+    # g has no trained parameters in DCG: retraining moves the heads, not the concept vector
+    retrain_mae = _value(rows, "p2_retrain", "angle", "mae", 0.15)
+    evaluate_run(etoy.ws, etoy.dcg, grid=replace(grid, p2_mode="swap"))
+    assert _value(_metrics(etoy.ws), "p2", "angle", "mae", 0.15) != pytest.approx(retrain_mae)
+
+
+def test_p2_retrain_refuses_drive_runs_and_unknown_modes(etoy):
+    with pytest.raises(UsageError, match="compares DCG models"):
+        evaluate_run(etoy.ws, etoy.drive, grid=EvalGrid(p2_mode="retrain", ks=(K,)))
+    out = CliRunner().invoke(
+        app, ["-w", str(etoy.ws.root), "evaluate", "--run", etoy.dcg, "--p2", "regrow"]
+    )
+    assert out.exit_code == 2 and "--p2 mode 'regrow'" in out.output

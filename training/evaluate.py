@@ -38,8 +38,9 @@ from pipeline.errors import NotFoundError, UsageError
 from pipeline.progress import progress_bar
 from pipeline.workspace import Workspace
 from training import runs as run_layout
+from training.config import config_from_dict
 from training.data import SplitData
-from training.dcg import TrainedModel, load_data, load_trained
+from training.dcg import TrainedModel, load_data, load_trained, train_dcg
 from training.eval_metrics import check_k, error_metrics, mean_overlap, topk_indices
 from training.inputs import text_embeddings
 from training.perturbations import (
@@ -64,6 +65,10 @@ DEFAULT_STAGES = ("dcg", "drive")
 PARENT_KEYS = ("parent", "teacher")
 LOSS_ORDER = ("ci", "si", "co", "so")
 CONCEPT_BATCH = 4096
+# P2: swap the perturbed set's text embeddings into the same model, or retrain DCG on it.
+P2_SWAP = "swap"
+P2_RETRAIN = "retrain"
+P2_MODES = (P2_SWAP, P2_RETRAIN)
 
 
 @dataclass(frozen=True)
@@ -78,9 +83,12 @@ class EvalGrid:
     pgd_eps: float | None = None
     ks: tuple[int, ...] = DEFAULT_K
     seed: int = 0
+    p2_mode: str = P2_SWAP
 
     def validate(self) -> EvalGrid:
         """Levels in range, at least one draw and one k; returns the grid with sorted levels."""
+        if self.p2_mode not in P2_MODES:
+            raise UsageError(f"--p2 mode {self.p2_mode!r}: must be one of {', '.join(P2_MODES)}")
         if self.p3 and self.p3_draws < 1:
             raise UsageError(f"--p3-draws {self.p3_draws}: must be at least 1")
         if not self.ks or min(self.ks) < 1:
@@ -238,15 +246,40 @@ class _Evaluator:
             rate: text_embeddings(ws, embed.text_cache_for(ws, self.inputs.embeddings, set_id))
             for rate, set_id in self.p2_sets.items()
         }
+        self.p2_models = self._retrained(ws, run) if grid.p2_mode == P2_RETRAIN else {}
         self.clean = load_data(ws, self.inputs, split, self.max_steps)
         self.noisy = {s: load_data(ws, self.inputs, split, self.max_steps, s) for s in grid.p1}
         self.attack = attack_config(run.saved, grid.pgd_eps, grid.ks[0]) if grid.pgd else None
+
+    def _retrained(self, ws: Workspace, run: _Run) -> dict[float, torch.nn.Module]:
+        """A fresh DCG per perturbed set, same data, config and seed (`--p2 retrain`)."""
+        stage = run.saved.get("stage")
+        if stage != "dcg":
+            raise UsageError(
+                f"--p2 retrain compares DCG models; run {run.ref.id} is a {stage} run "
+                "(use the default swap mode for it)"
+            )
+        config = config_from_dict(run.saved["config"])
+        device = self.model.g.text.device
+        models = {}
+        for rate, set_id in self.p2_sets.items():
+            fresh = train_dcg(
+                ws,
+                dataset=self.inputs.dataset,
+                embeddings=self.inputs.embeddings,
+                concepts=set_id,
+                config=config,
+            )
+            log.info("P2 retrain at rate %g: DCG run %s on set %s", rate, fresh.run_id, set_id)
+            models[rate] = load_trained(ws, fresh.run_id, device=str(device)).model
+        return models
 
     def conditions(self) -> list[Condition]:
         grid = self.grid
         found = [Condition(res.CLEAN)]
         found += [Condition(res.P1, s) for s in grid.p1]
-        found += [Condition(res.P2, r) for r in grid.p2]
+        p2 = res.P2_RETRAIN if self.p2_models else res.P2
+        found += [Condition(p2, r) for r in grid.p2]
         found += [Condition(res.P3, s, d) for s in grid.p3 for d in range(grid.p3_draws)]
         return found + ([Condition(res.PGD, self.attack.pgd_eps)] if self.attack else [])
 
@@ -265,6 +298,9 @@ class _Evaluator:
         elif condition.perturbation == res.P2:
             model = _with_concepts(self.model, self.p2_text[condition.level])
             teacher = teacher and _with_concepts(teacher, self.p2_text[condition.level])
+            concept_set = self.p2_sets[condition.level]
+        elif condition.perturbation == res.P2_RETRAIN:
+            model = self.p2_models[condition.level]
             concept_set = self.p2_sets[condition.level]
         elif condition.perturbation == res.P3:
             model = with_parameter_noise(

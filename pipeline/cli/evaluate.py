@@ -20,6 +20,17 @@ def _levels(text: str | None, option: str) -> tuple[float, ...] | None:
     return tuple(parse_list(text, float, option))
 
 
+def _p2(text: str | None) -> dict:
+    """--p2 is rates, a mode (swap | retrain), or MODE:RATES."""
+    if text is None:
+        return {}
+    mode, _, rates = text.partition(":") if text[:1].isalpha() else ("", "", text)
+    chosen = {"p2_mode": mode} if mode else {}
+    if rates:
+        chosen["p2"] = _levels(rates, "--p2")
+    return chosen
+
+
 @app.command("evaluate")
 @handles_errors
 def evaluate_command(
@@ -29,7 +40,11 @@ def evaluate_command(
     ),
     split: str = typer.Option("test", help="Dataset split to evaluate on."),
     p1: str | None = typer.Option(None, help=f"P1 image-noise sigmas, {LEVELS}: 0.03,0.08,0.1)."),
-    p2: str | None = typer.Option(None, help=f"P2 synonym rates, {LEVELS}: 0.05,0.1,0.15)."),
+    p2: str | None = typer.Option(
+        None,
+        help=f"P2 synonym rates, {LEVELS}: 0.05,0.1,0.15); 'retrain' or 'retrain:RATES' trains "
+        "a fresh DCG per perturbed set instead of swapping its text embeddings in.",
+    ),
     p3: str | None = typer.Option(None, help=f"P3 parameter sigmas, {LEVELS}: 0.01,0.02,0.03)."),
     p3_draws: int | None = typer.Option(None, help="Seeded draws per P3 sigma (default: 5)."),
     pgd: bool = typer.Option(True, "--pgd/--no-pgd", help="Embedding-space PGD attack."),
@@ -50,7 +65,7 @@ def evaluate_command(
         raise UsageError(f"--batch-size {batch_size}: must be at least 1")
     given = {
         "p1": _levels(p1, "--p1"),
-        "p2": _levels(p2, "--p2"),
+        **_p2(p2),
         "p3": _levels(p3, "--p3"),
         "p3_draws": p3_draws,
         "pgd_eps": pgd_eps,
