@@ -21,9 +21,9 @@ def _levels(text: str | None, option: str) -> tuple[float, ...] | None:
 
 
 def _p2(text: str | None) -> dict:
-    """--p2 is rates, a mode (swap | retrain), or MODE:RATES."""
-    if text is None:
-        return {}
+    """--p2 is rates or 'none', a mode (swap | retrain), or MODE:RATES."""
+    if text is None or text.strip().lower() == "none":
+        return {} if text is None else {"p2": ()}
     mode, _, rates = text.partition(":") if text[:1].isalpha() else ("", "", text)
     chosen = {"p2_mode": mode} if mode else {}
     if rates:
