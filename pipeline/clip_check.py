@@ -1,0 +1,254 @@
+"""`pipeline clip check`: does a CLIP's concept scores track the scene it is looking at?
+
+For each scene attribute value (such as weather=fog), the statements of a concept set that name
+it (concept_sets/scene_terms.py) score every frame of a split by their mean cosine similarity
+with the frame's image embedding; the AUROC of that score separating the frames that have the
+value from those that do not says how well the concept bottleneck can see it (0.5 is chance).
+A value without positive or negative frames in the split, or without statements, gets no AUROC.
+
+The headline figure is the mean over the attributes of HEADLINE (each attribute the mean of its
+listed values): time of day, weather, lead vehicle near or far, curve direction, road works.
+Rows are stored in the workspace's results table `results/clip_check.parquet`, one row per
+(clip, concept set, dataset, split, attribute value); a rerun replaces its own rows.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from concept_sets import registry as concept_registry
+from concept_sets.layout import BASE
+from concept_sets.scene_terms import scene_terms, statements_naming
+from pipeline import dataset_format as fmt
+from pipeline.captions import CaptionSource, scene_value
+from pipeline.clip_models import TINY, ClipModel, load_clip, resolve_clip
+from pipeline.clip_train import load_frames
+from pipeline.errors import InputDataError, UsageError
+from pipeline.workspace import LATEST, Workspace
+
+log = logging.getLogger(__name__)
+
+RESULTS_DIR = "results"
+RESULTS_FILE = "clip_check.parquet"
+HEADLINE: dict[str, tuple[str, ...]] = {
+    "time_of_day": ("day", "dusk", "night"),
+    "weather": ("clear", "rain", "fog"),
+    "lead_vehicle": ("near", "far"),
+    "curve": ("left", "right"),
+    "road_works": ("true",),
+}
+KEY_FIELDS = ("clip", "concepts", "dataset", "split")
+RESULTS_SCHEMA = pa.schema(
+    [
+        pa.field("clip", pa.string()),
+        pa.field("clip_untrained", pa.bool_()),
+        pa.field("concepts", pa.string()),
+        pa.field("dataset", pa.string()),
+        pa.field("split", pa.string()),
+        pa.field("attribute", pa.string()),
+        pa.field("value", pa.string()),
+        pa.field("headline", pa.bool_()),
+        pa.field("auroc", pa.float64()),
+        pa.field("n_pos", pa.int64()),
+        pa.field("n_neg", pa.int64()),
+        pa.field("statements", pa.int64()),
+        pa.field("checked_at", pa.timestamp("s", tz="UTC")),
+    ]
+)
+SCORE_BATCH = 128
+
+
+def auroc(scores: np.ndarray, positive: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney U with tied scores averaged); nan if one class."""
+    positive = positive.astype(bool)
+    n_pos, n_neg = int(positive.sum()), int((~positive).sum())
+    if not n_pos or not n_neg:
+        return math.nan
+    _, inverse, counts = np.unique(scores, return_inverse=True, return_counts=True)
+    ends = np.cumsum(counts)
+    ranks = (ends - (counts - 1) / 2.0)[inverse]
+    return float((ranks[positive].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
+
+
+@dataclass(frozen=True)
+class AttributeRow:
+    """The AUROC of one attribute value, with its support."""
+
+    attribute: str
+    value: str
+    auroc: float
+    n_pos: int
+    n_neg: int
+    statements: int
+    headline: bool
+
+
+@dataclass
+class CheckResult:
+    """What `pipeline clip check` measured."""
+
+    clip: str
+    clip_untrained: bool
+    concepts: str
+    dataset: str
+    split: str
+    frames: int
+    rows: list[AttributeRow] = field(default_factory=list)
+    results_path: Path | None = None
+
+    def per_attribute(self) -> dict[str, float]:
+        """Each headline attribute's mean AUROC over its values that could be measured."""
+        out = {}
+        for attribute in HEADLINE:
+            values = [
+                r.auroc
+                for r in self.rows
+                if r.attribute == attribute and r.headline and not math.isnan(r.auroc)
+            ]
+            out[attribute] = float(np.mean(values)) if values else math.nan
+        return out
+
+    @property
+    def mean(self) -> float:
+        """The headline: the mean over the headline attributes that could be measured."""
+        measured = [v for v in self.per_attribute().values() if not math.isnan(v)]
+        return float(np.mean(measured)) if measured else math.nan
+
+
+def _embeddings(clip: ClipModel, pixels, statements: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """L2-normalised image embeddings of uint8 frames and text embeddings of the statements."""
+    import torch
+
+    chunks = []
+    with torch.inference_mode():
+        for start in range(0, len(pixels), SCORE_BATCH):
+            batch = pixels[start : start + SCORE_BATCH].float() / 255
+            chunks.append(clip.encode_images(clip.preprocess.normalise(batch)).cpu())
+        text = clip.encode_texts(statements).cpu()
+    return torch.cat(chunks).numpy(), text.numpy()
+
+
+def _frame_values(scenes: list[dict]) -> dict[str, np.ndarray]:
+    """For each "attribute=value" key, which frames have that value."""
+    keys = {}
+    for key in scene_terms():
+        attribute, value = key.split("=", 1)
+        keys[key] = np.array([scene_value(s.get(attribute)) == value for s in scenes], dtype=bool)
+    return keys
+
+
+def score_attributes(
+    image: np.ndarray, text: np.ndarray, statements: list[str], scenes: list[dict]
+) -> list[AttributeRow]:
+    """The AUROC of every scene attribute value, given L2-normalised embeddings."""
+    similarity = image @ text.T
+    naming = statements_naming(statements)
+    rows = []
+    for key, has_value in _frame_values(scenes).items():
+        attribute, value = key.split("=", 1)
+        indices = naming.get(key, [])
+        score = similarity[:, indices].mean(axis=1) if indices else np.zeros(len(image))
+        rows.append(
+            AttributeRow(
+                attribute=attribute,
+                value=value,
+                auroc=auroc(score, has_value) if indices else math.nan,
+                n_pos=int(has_value.sum()),
+                n_neg=int((~has_value).sum()),
+                statements=len(indices),
+                headline=value in HEADLINE.get(attribute, ()),
+            )
+        )
+    return rows
+
+
+def store_results(ws: Workspace, result: CheckResult) -> Path:
+    """Write the rows into results/clip_check.parquet, replacing this check's earlier rows."""
+    import datetime as dt
+
+    path = ws.root / RESULTS_DIR / RESULTS_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    now = dt.datetime.now(dt.timezone.utc).replace(microsecond=0)
+    new = pa.Table.from_pylist(
+        [
+            {
+                "clip": result.clip,
+                "clip_untrained": result.clip_untrained,
+                "concepts": result.concepts,
+                "dataset": result.dataset,
+                "split": result.split,
+                "attribute": r.attribute,
+                "value": r.value,
+                "headline": r.headline,
+                "auroc": None if math.isnan(r.auroc) else r.auroc,
+                "n_pos": r.n_pos,
+                "n_neg": r.n_neg,
+                "statements": r.statements,
+                "checked_at": now,
+            }
+            for r in result.rows
+        ],
+        schema=RESULTS_SCHEMA,
+    )
+    tables = [new]
+    if path.is_file():
+        old = pq.read_table(path).cast(RESULTS_SCHEMA)
+        same = None
+        for name in KEY_FIELDS:
+            match = pc.equal(old.column(name), getattr(result, name))
+            same = match if same is None else pc.and_(same, match)
+        tables.insert(0, old.filter(pc.invert(same)))
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    pq.write_table(pa.concat_tables(tables), tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def check_clip(
+    ws: Workspace,
+    *,
+    clip: str = TINY,
+    clip_checkpoint: Path | None = None,
+    concepts: str = BASE,
+    dataset: str = LATEST,
+    split: str = "test",
+    device: str = "auto",
+) -> CheckResult:
+    """AUROC per scene attribute of a CLIP's concept scores on a split; stored in the results."""
+    if split not in fmt.SPLITS:
+        raise UsageError(f"--split {split!r}: use one of {', '.join(fmt.SPLITS)}")
+    dataset_id = ws.resolve(fmt.KIND, dataset)
+    set_id = concept_registry.resolve_set(ws, concepts)
+    statements = concept_registry.load_statements(ws, set_id, min_size=1)
+    directory = ws.path(fmt.KIND, dataset_id)
+    scenes = fmt.read_split(directory, split, ["scene"]).column("scene")
+    if scenes.null_count == len(scenes):
+        raise InputDataError(
+            f"dataset {dataset_id} has no scene attributes in its {split} split (only synthetic "
+            "data records them), so there is nothing to check the concept scores against"
+        )
+    source = resolve_clip(clip, clip_checkpoint, ws=ws)
+    model = load_clip(source, device=device, ws=ws)
+    frames = load_frames(directory, split, model, CaptionSource.of(None), seed=0)
+    image, text = _embeddings(model, frames.pixels, statements)
+    result = CheckResult(
+        clip=source.name,
+        clip_untrained=source.untrained,
+        concepts=set_id,
+        dataset=dataset_id,
+        split=split,
+        frames=len(frames),
+        rows=score_attributes(image, text, statements, frames.captions.scenes),
+    )
+    result.results_path = store_results(ws, result)
+    log.info("clip check %s on %s/%s: mean AUROC %.3f", source.name, dataset_id, split, result.mean)
+    return result

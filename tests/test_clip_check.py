@@ -1,0 +1,158 @@
+"""`pipeline clip check`: AUROC, scoring per attribute, results table, CLI, and a small real run."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from pipeline.clip_check import (
+    HEADLINE,
+    RESULTS_DIR,
+    RESULTS_FILE,
+    AttributeRow,
+    CheckResult,
+    auroc,
+    check_clip,
+    score_attributes,
+    store_results,
+)
+from pipeline.clip_train import TrainConfig, train_clip
+from pipeline.errors import InputDataError, NotFoundError, UsageError
+from pipeline.workspace import Workspace
+from tests.dataset_factory import make_dataset
+from tests.test_clip_train import make_scene_dataset
+
+runner = CliRunner()
+
+
+def _pairwise_auroc(scores: np.ndarray, positive: np.ndarray) -> float:
+    pos, neg = scores[positive], scores[~positive]
+    wins = sum((p > n) + 0.5 * (p == n) for p, n in itertools.product(pos, neg))
+    return wins / (len(pos) * len(neg))
+
+
+def test_auroc_matches_the_pairwise_definition():
+    rng = np.random.default_rng(0)
+    scores = rng.integers(0, 5, 60).astype(float)  # many ties
+    positive = rng.random(60) < 0.3
+    assert auroc(scores, positive) == pytest.approx(_pairwise_auroc(scores, positive))
+    labels = np.array([False, False, True, True])
+    assert auroc(np.array([0.1, 0.2, 0.3, 0.4]), labels) == 1.0
+    assert auroc(np.array([0.4, 0.3, 0.2, 0.1]), labels) == 0.0
+    assert auroc(np.ones(4), labels) == 0.5
+    assert math.isnan(auroc(np.arange(4.0), np.ones(4, bool)))
+
+
+def _scene(weather: str, time_of_day: str = "day") -> dict:
+    return {
+        "time_of_day": time_of_day,
+        "weather": weather,
+        "lead_vehicle": "none",
+        "curve": "straight",
+        "traffic": "light",
+        "lane_count": 2,
+        "road_works": False,
+    }
+
+
+def test_score_attributes_uses_the_statements_naming_each_value():
+    statements = ["a photo of a highway in thick fog", "a photo of a highway in the rain"]
+    text = np.eye(3)[:2]  # fog -> axis 0, rain -> axis 1
+    scenes = [_scene("fog"), _scene("fog"), _scene("rain"), _scene("clear")]
+    image = np.array([[1, 0, 0], [0.9, 0.1, 0], [0, 1, 0], [0, 0, 1.0]])
+    rows = {
+        f"{r.attribute}={r.value}": r for r in score_attributes(image, text, statements, scenes)
+    }
+    assert rows["weather=fog"].auroc == 1.0 and rows["weather=rain"].auroc == 1.0
+    assert (rows["weather=fog"].n_pos, rows["weather=fog"].n_neg) == (2, 2)
+    assert rows["weather=fog"].statements == 1 and rows["weather=fog"].headline
+    assert math.isnan(rows["weather=clear"].auroc)  # no statement names it
+    assert math.isnan(rows["time_of_day=day"].auroc)  # every frame is day: one class
+    assert not rows["road_works=false"].headline and rows["road_works=true"].headline
+
+
+def test_headline_mean_is_over_attributes():
+    rows = [
+        AttributeRow("weather", "fog", 1.0, 1, 1, 1, True),
+        AttributeRow("weather", "rain", 0.6, 1, 1, 1, True),
+        AttributeRow("curve", "left", 0.5, 1, 1, 1, True),
+        AttributeRow("curve", "straight", 0.0, 1, 1, 1, False),
+    ]
+    result = CheckResult("tiny", True, "set", "ds", "test", 2, rows)
+    per = result.per_attribute()
+    assert per["weather"] == pytest.approx(0.8) and per["curve"] == 0.5
+    assert math.isnan(per["time_of_day"]) and set(per) == set(HEADLINE)
+    assert result.mean == pytest.approx(0.65)
+
+
+def test_results_table_replaces_only_its_own_rows(tmp_path: Path):
+    ws = Workspace(tmp_path)
+    row = AttributeRow("weather", "fog", 0.7, 3, 4, 1, True)
+    store_results(ws, CheckResult("tiny", True, "set", "ds", "test", 7, [row]))
+    store_results(ws, CheckResult("clip:x", False, "set", "ds", "test", 7, [row]))
+    better = AttributeRow("weather", "fog", 0.9, 3, 4, 1, True)
+    path = store_results(ws, CheckResult("clip:x", False, "set", "ds", "test", 7, [better]))
+    assert path == ws.root / RESULTS_DIR / RESULTS_FILE
+    table = pq.read_table(path).to_pylist()
+    assert sorted((r["clip"], r["auroc"]) for r in table) == [("clip:x", 0.9), ("tiny", 0.7)]
+    assert {k for k in table[0]} >= {"clip", "concepts", "dataset", "split", "attribute", "auroc"}
+    assert all(r["n_pos"] == 3 and r["n_neg"] == 4 for r in table)
+
+
+def test_bad_input(tmp_path: Path):
+    ws = Workspace(tmp_path)
+    plain = make_dataset(ws, frames_per_split=4)
+    with pytest.raises(InputDataError, match="no scene attributes"):
+        check_clip(ws, dataset=plain, device="cpu")
+    scened = make_scene_dataset(ws, frames_per_segment=2, segments_per_split=1)
+    with pytest.raises(UsageError, match="--split 'dev'"):
+        check_clip(ws, dataset=scened, split="dev")
+    with pytest.raises(NotFoundError):
+        check_clip(ws, dataset=scened, concepts="no-such-set")
+    with pytest.raises(NotFoundError, match="no dataset"):
+        check_clip(ws, dataset="missing")
+    bad = runner.invoke(app, ["--workspace", str(ws.root), "clip", "check", "--dataset", plain])
+    assert bad.exit_code == InputDataError.exit_code and "no scene attributes" in bad.output
+    assert "Traceback" not in bad.output
+
+
+# A small run: frames whose look follows time of day, weather and curve (tests/test_clip_train.py),
+# 9 segments per split; the test split's frames are unseen (other noise, other segments).
+SMALL_TRAIN = TrainConfig(epochs=8, batch_size=16, frame_stride=1)
+MARGIN = 0.1  # measured: untrained 0.49, trained 0.64 (time of day 0.70, weather 0.72)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory: pytest.TempPathFactory):
+    ws = Workspace(tmp_path_factory.mktemp("clip-check"))
+    dataset = make_scene_dataset(ws, frames_per_segment=8, segments_per_split=9)
+    trained = train_clip(ws, dataset=dataset, config=SMALL_TRAIN, device="cpu")
+    return ws, dataset, trained
+
+
+def test_trained_clip_is_clearly_better_than_untrained(small_run):
+    ws, dataset, trained = small_run
+    before = check_clip(ws, clip="tiny", dataset=dataset, device="cpu")
+    after = check_clip(ws, clip=trained.spec, dataset=dataset, device="cpu")
+    assert before.clip_untrained and not after.clip_untrained
+    assert abs(before.mean - 0.5) < 0.15
+    assert after.mean >= before.mean + MARGIN, (before.per_attribute(), after.per_attribute())
+    stored = pq.read_table(ws.root / RESULTS_DIR / RESULTS_FILE).to_pylist()
+    assert {r["clip"] for r in stored} == {"tiny", trained.spec}
+
+
+def test_cli_check_prints_the_table_and_the_mean(small_run):
+    ws, dataset, trained = small_run
+    args = ["--workspace", str(ws.root), "clip", "check", "--clip", trained.spec]
+    result = runner.invoke(app, [*args, "--dataset", dataset, "--device", "cpu"])
+    assert result.exit_code == 0, result.output
+    assert "weather" in result.output and "mean AUROC:" in result.output
+    assert "clip_untrained" not in result.output
+    assert RESULTS_FILE in result.output

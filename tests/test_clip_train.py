@@ -1,0 +1,281 @@
+"""`pipeline clip train`: a clip:ID artefact other stages accept, cache hit, resume, captions."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from pipeline import clip_train
+from pipeline import dataset_format as fmt
+from pipeline.cli import app
+from pipeline.clip_models import load_clip, resolve_clip
+from pipeline.clip_train import TrainConfig, train_clip, warmup_cosine
+from pipeline.embed import embed, load_text_embeddings
+from pipeline.errors import InputDataError, NotFoundError, UsageError
+from pipeline.workspace import Workspace, artifact_id
+from tests.dataset_factory import make_dataset
+
+runner = CliRunner()
+FAST = TrainConfig(epochs=2, batch_size=8, frame_stride=1)
+TIMES = ("day", "dusk", "night")
+WEATHERS = ("clear", "rain", "fog")
+BRIGHTNESS = {"day": 220, "dusk": 130, "night": 30}
+
+
+def scene_frame(scene: dict, rng: np.random.Generator) -> bytes:
+    """A 224x224 JPEG whose look follows the scene: brightness by time, grey wash by fog."""
+    frame = np.full((224, 224, 3), BRIGHTNESS[scene["time_of_day"]], np.uint8)
+    frame[112:] //= 2
+    if scene["weather"] == "fog":
+        frame = (0.4 * frame + 0.6 * 180).astype(np.uint8)
+    if scene["weather"] == "rain":
+        frame[::8] = 255
+    x = 80 if scene["curve"] == "left" else 140
+    cv2.rectangle(frame, (x, 130), (x + 20, 150), (30, 30, 200), -1)
+    noise = rng.integers(0, 12, frame.shape, dtype=np.uint8)
+    ok, jpeg = cv2.imencode(".jpg", cv2.add(frame, noise))
+    assert ok
+    return jpeg.tobytes()
+
+
+def make_scene_dataset(
+    ws: Workspace, frames_per_segment: int = 8, segments_per_split: int = 3, seed: int = 0
+) -> str:
+    """A small prepared dataset with scene attributes and images that show them (no video)."""
+    params = {"test": "scene", "frames": frames_per_segment, "segments": segments_per_split}
+    dataset_id = artifact_id(fmt.KIND, {}, {**params, "seed": seed}, fmt.SCHEMA_VERSION)
+    if ws.exists(fmt.KIND, dataset_id):
+        return dataset_id
+    rng = np.random.default_rng(seed)
+    combos = itertools.cycle(itertools.product(TIMES, WEATHERS))
+    with ws.publishing(
+        fmt.KIND, dataset_id, inputs={}, parameters=params, schema_version=fmt.SCHEMA_VERSION
+    ) as (staging, manifest):
+        (staging / fmt.DATA_DIR).mkdir()
+        for split in fmt.SPLITS:
+            rows = []
+            for segment in range(segments_per_split):
+                time_of_day, weather = next(combos)
+                route = f"{split}{segment:04d}|2018-01-01--00-00-00"
+                for frame_index in range(frames_per_segment):
+                    scene = {
+                        "time_of_day": time_of_day,
+                        "weather": weather,
+                        "lead_vehicle": "none",
+                        "curve": ("left", "right")[frame_index % 2],
+                        "traffic": "light",
+                        "lane_count": 2,
+                        "road_works": False,
+                    }
+                    rows.append(
+                        {
+                            "segment_id": f"{route}/0",
+                            "route_id": route,
+                            "chunk": 1,
+                            "frame_index": frame_index,
+                            "source_frame_index": frame_index * 5,
+                            "t_boot": 10.0 + frame_index / 4,
+                            "image": scene_frame(scene, rng),
+                            "can_covered": True,
+                            "split": split,
+                            "scene": scene,
+                        }
+                    )
+            table = pa.Table.from_pylist(rows, schema=fmt.FRAME_SCHEMA)
+            pq.write_table(table, staging / fmt.shard_name(split, 0, 1))
+        (staging / fmt.META_DIR).mkdir()
+        manifest.extra = {
+            "splits": {s: segments_per_split * frames_per_segment for s in fmt.SPLITS}
+        }
+    return dataset_id
+
+
+@pytest.fixture
+def ws(tmp_path: Path) -> Workspace:
+    return Workspace(tmp_path / "ws")
+
+
+def test_warmup_cosine_schedule():
+    factor = warmup_cosine(4, 20)
+    values = [factor(step) for step in range(20)]
+    assert values[0] == pytest.approx(0.25) and values[3] == pytest.approx(1.0)
+    assert values[4] == pytest.approx(1.0) and values[-1] < 0.05
+    assert all(a >= b for a, b in itertools.pairwise(values[3:]))
+
+
+def test_train_publishes_a_clip_that_other_stages_accept(ws: Workspace):
+    dataset_id = make_scene_dataset(ws)
+    result = train_clip(ws, dataset=dataset_id, config=FAST, device="cpu", name="mine")
+    assert not result.cache_hit and result.frames == {"train": 24, "validation": 24}
+    assert [m["epoch"] for m in result.metrics] == [1, 2]
+    for row in result.metrics:
+        assert 0 <= row["val_image_to_text"] <= 1 and 0 <= row["val_text_to_image"] <= 1
+        assert np.isfinite(row["train_loss"]) and np.isfinite(row["val_loss"])
+    manifest = ws.manifest("clip", result.clip_id)
+    extra = manifest.extra
+    assert extra["clip_untrained"] is False and extra["architecture"] == "tiny"
+    assert extra["init"]["spec"] == "tiny" and extra["init"]["untrained"] is True
+    assert extra["weights_sha256"] == manifest.files["open_clip_model.safetensors"]["sha256"]
+    metrics = pq.read_table(ws.path("clip", result.clip_id) / "metrics.parquet")
+    assert metrics.num_rows == 2
+    assert not list(ws.path("clip", result.clip_id).glob(".resume*"))
+
+    source = resolve_clip(result.spec, ws=ws)
+    assert not source.untrained and source.weights_hash == extra["weights_sha256"]
+    assert resolve_clip("clip:mine", ws=ws).weights_hash == source.weights_hash
+    trained, untrained = load_clip(source, ws=ws), load_clip("tiny")
+    changed = [
+        not np.allclose(a.numpy(), b.numpy())
+        for a, b in zip(
+            trained.model.state_dict().values(), untrained.model.state_dict().values(), strict=True
+        )
+    ]
+    assert any(changed)
+
+    embedded = embed(ws, dataset=dataset_id, clip=result.spec, concepts=["quick"], noise=())
+    assert embedded.clip == result.spec and embedded.clip_untrained is False
+    text = load_text_embeddings(ws, embedded.text_ids[next(iter(embedded.text_ids))])
+    assert text.shape[1] == 128
+    image_manifest = ws.manifest("embeddings", embedded.image_id)
+    assert image_manifest.extra["clip_untrained"] is False
+
+
+def test_second_call_is_a_cache_hit(ws: Workspace, monkeypatch: pytest.MonkeyPatch):
+    dataset_id = make_scene_dataset(ws)
+    first = train_clip(ws, dataset=dataset_id, config=FAST, device="cpu")
+    monkeypatch.setattr(clip_train, "fit", lambda *a, **k: pytest.fail("trained again"))
+    again = train_clip(ws, dataset=dataset_id, config=FAST, device="cpu")
+    assert again.cache_hit and again.clip_id == first.clip_id
+    assert again.metrics == first.metrics
+
+
+def test_interrupted_training_resumes_to_the_same_weights(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    straight_ws, resumed_ws = Workspace(tmp_path / "a"), Workspace(tmp_path / "b")
+    config = TrainConfig(epochs=3, batch_size=8, frame_stride=1)
+    straight = train_clip(
+        straight_ws, dataset=make_scene_dataset(straight_ws), config=config, device="cpu"
+    )
+
+    dataset_id = make_scene_dataset(resumed_ws)
+    real_evaluate = clip_train.evaluate
+    calls = []
+
+    def stop_in_epoch_two(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_evaluate(*args, **kwargs)
+
+    monkeypatch.setattr(clip_train, "evaluate", stop_in_epoch_two)
+    with pytest.raises(KeyboardInterrupt):
+        train_clip(resumed_ws, dataset=dataset_id, config=config, device="cpu")
+    assert not resumed_ws.exists("clip", straight.clip_id)
+    state = resumed_ws.staging_path("clip", straight.clip_id) / ".resume" / "state.pt"
+    assert state.is_file()
+
+    monkeypatch.setattr(clip_train, "evaluate", real_evaluate)
+    epochs_run = []
+    real_for_epoch = clip_train.FrameCaptions.for_epoch
+
+    def record(self, epoch):
+        epochs_run.append(epoch)
+        return real_for_epoch(self, epoch)
+
+    monkeypatch.setattr(clip_train.FrameCaptions, "for_epoch", record)
+    resumed = train_clip(resumed_ws, dataset=dataset_id, config=config, device="cpu")
+    assert resumed.clip_id == straight.clip_id
+    assert [e for e in epochs_run if isinstance(e, int)] == [1, 2]
+    assert [m["epoch"] for m in resumed.metrics] == [1, 2, 3]
+    weights = [
+        ws.manifest("clip", straight.clip_id).extra["weights_sha256"]
+        for ws in (straight_ws, resumed_ws)
+    ]
+    assert weights[0] == weights[1]
+
+
+def _write_captions(path: Path, rows: list[tuple[str, int, str]]) -> Path:
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["segment_id", "frame_index", "caption"])
+        writer.writerows(rows)
+    return path
+
+
+def test_train_from_a_caption_file_on_a_dataset_without_scenes(ws: Workspace, tmp_path: Path):
+    dataset_id = make_dataset(ws, frames_per_split=12, segments_per_split=2)
+    keys = fmt.read_split(ws.path(fmt.KIND, dataset_id), "train", ["segment_id", "frame_index"])
+    rows = [
+        (s, f, f"a photo of road number {i}")
+        for i, (s, f) in enumerate(
+            zip(
+                keys.column("segment_id").to_pylist(),
+                keys.column("frame_index").to_pylist(),
+                strict=True,
+            )
+        )
+        if i < 10
+    ]
+    captions = _write_captions(tmp_path / "captions.csv", rows)
+    with pytest.raises(InputDataError, match="pass --captions FILE"):
+        train_clip(ws, dataset=dataset_id, config=FAST, device="cpu")
+    result = train_clip(ws, dataset=dataset_id, captions=captions, config=FAST, device="cpu")
+    assert result.frames["train"] == 10
+    extra = ws.manifest("clip", result.clip_id).extra
+    assert extra["captions"]["source"] == "file"
+
+    elsewhere = _write_captions(tmp_path / "other.csv", [("no|such/0", 0, "a photo of a road")])
+    with pytest.raises(InputDataError, match="no frame of the train split has a caption"):
+        train_clip(ws, dataset=dataset_id, captions=elsewhere, config=FAST, device="cpu")
+
+
+@pytest.mark.parametrize(
+    ("config", "message"),
+    [
+        (TrainConfig(epochs=0), "--epochs"),
+        (TrainConfig(batch_size=1), "--batch-size"),
+        (TrainConfig(lr=-1.0), "--lr"),
+        (TrainConfig(warmup=1.5), "--warmup"),
+        (TrainConfig(frame_stride=0), "--frame-stride"),
+    ],
+)
+def test_bad_options(ws: Workspace, config: TrainConfig, message: str):
+    with pytest.raises(UsageError, match=message):
+        train_clip(ws, config=config)
+
+
+def test_bad_dataset_and_init(ws: Workspace, tmp_path: Path):
+    with pytest.raises(NotFoundError, match="no dataset 'nope'"):
+        train_clip(ws, dataset="nope", config=FAST)
+    dataset_id = make_scene_dataset(ws)
+    weights = tmp_path / "weights.safetensors"
+    weights.write_bytes(b"x")
+    with pytest.raises(UsageError, match="give the folder"):
+        train_clip(ws, dataset=dataset_id, init=str(weights), config=FAST)
+    with pytest.raises(UsageError, match="unknown CLIP model"):
+        train_clip(ws, dataset=dataset_id, init="NoSuchNet", config=FAST)
+
+
+def test_cli_train_prints_the_clip_spec(ws: Workspace):
+    dataset_id = make_scene_dataset(ws)
+    args = ["--workspace", str(ws.root), "clip", "train", "--dataset", dataset_id]
+    fast = ["--epochs", "1", "--batch-size", "8", "--frame-stride", "1", "--device", "cpu"]
+    result = runner.invoke(app, [*args, *fast])
+    assert result.exit_code == 0, result.output
+    clip_id = ws.manifests("clip")[-1].id
+    assert f"trained: clip {clip_id}" in result.output
+    assert f"--clip clip:{clip_id}" in result.output
+    again = runner.invoke(app, [*args, *fast])
+    assert again.exit_code == 0 and f"cache hit: clip {clip_id}" in again.output
+    bad = runner.invoke(app, [*args, "--epochs", "0"])
+    assert bad.exit_code == 2 and "--epochs must be >= 1" in bad.output
+    assert "Traceback" not in bad.output
