@@ -164,3 +164,24 @@ def test_filter_rejects_bad_limits(ws):
         filter_set(ws, parent, overlap=1.5)
     with pytest.raises(UsageError):
         filter_set(ws, parent, max_chars=0)
+
+
+def test_filter_can_judge_near_duplicates_by_clip_text_cosine(ws):
+    import torch
+
+    from pipeline.clip_models import load_clip
+
+    statements = ["a photo of fog", "a photo of a red truck", "a photo of heavy rain at night"]
+    with torch.inference_mode():
+        vectors = load_clip("tiny").encode_texts(statements)
+    cosine = (vectors @ vectors.T).numpy()
+    pairs = {(i, j): float(cosine[i, j]) for i in range(3) for j in range(i)}
+    (later, _), top = max(pairs.items(), key=lambda item: item[1])
+    parent = publish_set(ws, statements, operation="import").id
+    result = filter_set(ws, parent, overlap=top - 1e-4, clip="tiny")
+    kept = load_statements(ws, result.published.id)
+    assert kept == [s for i, s in enumerate(statements) if i != later]
+    assert result.dropped[0]["parent_line"] == later + 1
+    assert "near-duplicate" in result.dropped[0]["reason"]
+    manifest = ws.manifest(KIND, result.published.id)
+    assert manifest.extra["parameters"]["similarity"] == "clip_cosine:tiny"

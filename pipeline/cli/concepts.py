@@ -133,10 +133,15 @@ def filter_command(
     ref: str = typer.Argument(..., help="Set to clean."),
     max_chars: int = typer.Option(MAX_CHARS, help=MAX_CHARS_HELP),
     overlap: float = typer.Option(NEAR_DUPLICATE_OVERLAP, help=OVERLAP_HELP),
+    clip: str | None = typer.Option(
+        None, help="Judge near-duplicates by this CLIP's text-embedding cosine (e.g. tiny)."
+    ),
     name: str | None = typer.Option(None, help=NAME_HELP),
 ) -> None:
     """Drop over-long, duplicate and near-duplicate statements into a new set."""
-    result = filter_set(workspace_of(ctx), ref, max_chars=max_chars, overlap=overlap, name=name)
+    result = filter_set(
+        workspace_of(ctx), ref, max_chars=max_chars, overlap=overlap, clip=clip, name=name
+    )
     print_dropped(result.dropped)
     say(
         f"concepts {result.parent} -> {result.published.id} "
