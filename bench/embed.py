@@ -2,14 +2,17 @@
 
 The stage decodes JPEGs (in DataLoader workers), normalises, encodes, L2-normalises and writes
 fp16 memory maps and the index; the baseline encodes preloaded, preprocessed tensors. Prints
-the ratio (target <= 1.15 on CPU) and frames per second. Weights are seeded random (no download).
+the wall-time ratio (target <= 1.15 on CPU), frames per second, and CPU seconds of both sides
+(the stage's include its loader workers). Weights are seeded random (no download).
 
     .venv/bin/python bench/embed.py [--models tiny,ViT-B-32] [--frames 192] [--batch-size 32]
+        [--threads N]
 """
 
 from __future__ import annotations
 
 import argparse
+import resource
 import sys
 import tempfile
 import time
@@ -38,25 +41,33 @@ def preloaded(ws: Workspace, dataset_id: str, clip: ClipModel) -> torch.Tensor:
         clip.preprocess,
     )
     clean = torch.stack([frames[i]["clean"] for i in range(len(frames))])
-    return clip.preprocess.normalise(clean.permute(0, 3, 1, 2).contiguous())
+    return clip.preprocess.normalise(clean)
 
 
-def bare_loop(clip: ClipModel, pixels: torch.Tensor, batch_size: int) -> float:
-    started = time.perf_counter()
+def cpu_seconds() -> float:
+    """CPU time of this process and its finished children (the stage's loader workers)."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
+
+
+def bare_loop(clip: ClipModel, pixels: torch.Tensor, batch_size: int) -> tuple[float, float]:
+    started, cpu = time.perf_counter(), cpu_seconds()
     with torch.inference_mode():
         for start in range(0, len(pixels), batch_size):
             clip.model.encode_image(pixels[start : start + batch_size].to(clip.device))
     if clip.device.type == "cuda":
         torch.cuda.synchronize()
-    return time.perf_counter() - started
+    return time.perf_counter() - started, cpu_seconds() - cpu
 
 
-def stage(root: Path, frames: int, clip: ClipModel, batch_size: int, workers: int) -> float:
+def stage(
+    root: Path, frames: int, clip: ClipModel, batch_size: int, workers: int
+) -> tuple[float, float]:
     ws = Workspace(root)
     dataset_id = make_dataset(ws, frames_per_split={"train": frames}, shards_per_split=1)
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), cpu_seconds()
     embed_images(ws, dataset_id, clip, (), batch_size=batch_size, workers=workers)
-    return time.perf_counter() - started
+    return time.perf_counter() - started, cpu_seconds() - cpu
 
 
 def bench(spec: str, frames: int, batch_size: int, workers: int, device: str, repeats: int):
@@ -72,12 +83,14 @@ def bench(spec: str, frames: int, batch_size: int, workers: int, device: str, re
             root = Path(tmp) / f"run{repeat}"
             stage_times.append(stage(root, frames, clip, batch_size, workers))
             bare_times.append(bare_loop(clip, pixels, batch_size))
-    best_stage, best_bare = min(stage_times), min(bare_times)
+    (best_stage, stage_cpu), (best_bare, bare_cpu) = min(stage_times), min(bare_times)
     print(
         f"{spec:10s} device={clip.device.type} frames={frames} batch={batch_size} "
-        f"workers={workers}: stage {best_stage:.2f}s ({frames / best_stage:.0f} frames/s), "
-        f"bare encode_image {best_bare:.2f}s ({frames / best_bare:.0f} frames/s), "
-        f"ratio {best_stage / best_bare:.3f}x"
+        f"workers={workers} threads={torch.get_num_threads()}: "
+        f"stage {best_stage:.2f}s ({frames / best_stage:.0f} frames/s, cpu {stage_cpu:.2f}s), "
+        f"bare encode_image {best_bare:.2f}s ({frames / best_bare:.0f} frames/s, "
+        f"cpu {bare_cpu:.2f}s), ratio {best_stage / best_bare:.3f}x "
+        f"(cpu {stage_cpu / bare_cpu:.3f}x)"
     )
 
 
@@ -89,7 +102,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     for spec in args.models.split(","):
         bench(spec, args.frames, args.batch_size, args.workers, args.device, args.repeats)
 

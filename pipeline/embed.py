@@ -161,10 +161,10 @@ class EmbedResult:
 
 
 class FrameDataset:
-    """DataLoader items for one shard: a decoded frame (uint8 HWC RGB) and its noisy copies.
+    """DataLoader items for one shard: a decoded frame (uint8 CHW RGB) and its noisy copies.
 
-    Decoding and noise run in the loader's workers; normalisation happens per batch on the
-    model's device.
+    Decoding and noise run in the loader's workers; normalisation happens per batch, in the
+    workers' collate for CPU models (see `standardised_batch`), else on the model's device.
     """
 
     def __init__(
@@ -193,21 +193,24 @@ class FrameDataset:
         hwc = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB) if data.size else None
         if hwc is None:
             return {
-                "clean": torch.zeros(height, width, 3, dtype=torch.uint8),
+                "clean": torch.zeros(3, height, width, dtype=torch.uint8),
                 "noisy": torch.zeros(len(self.sigmas), 3, height, width),
                 "valid": False,
             }
-        clean = torch.from_numpy(hwc)
-        chw = clean.permute(2, 0, 1)
+        chw = torch.from_numpy(hwc).permute(2, 0, 1)
+        clean = chw
         if tuple(chw.shape[-2:]) != (height, width):
             resized = self.preprocess.resize(chw.float() / 255)
-            clean = (resized * 255).round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0)
+            clean = (resized * 255).round().clamp(0, 255).to(torch.uint8)
         return {"clean": clean.contiguous(), "noisy": self.noisy(chw, i), "valid": True}
 
     def noisy(self, chw: torch.Tensor, i: int) -> torch.Tensor:
         """The frame with each sigma's seeded Gaussian noise, clamped, at the model's size."""
         import torch
 
+        height, width = self.preprocess.size
+        if not self.sigmas:
+            return torch.zeros(0, 3, height, width)
         pixels = chw.float() / 255
         out = []
         for sigma in self.sigmas:
@@ -215,9 +218,22 @@ class FrameDataset:
                 noise_seed(sigma, self.segment_ids[i], self.frame_indices[i])
             )
             noise = torch.randn(pixels.shape, generator=generator)
-            out.append(self.preprocess.resize((pixels + sigma * noise).clamp(0.0, 1.0)))
-        height, width = self.preprocess.size
-        return torch.stack(out) if out else torch.zeros(0, 3, height, width)
+            out.append(self.preprocess.resize(noise.mul_(sigma).add_(pixels).clamp_(0.0, 1.0)))
+        return torch.stack(out)
+
+
+def standardised_batch(preprocess: FramePreprocess, items: list[dict]) -> dict:
+    """Collate FrameDataset items and normalise their pixels for the model, in the loader.
+
+    Used for CPU models, so that with workers the main process only runs the model.
+    """
+    from torch.utils.data import default_collate
+
+    batch = default_collate(items)
+    batch["clean"] = preprocess.normalise(batch["clean"])
+    if batch["noisy"].shape[1]:
+        batch["noisy"] = preprocess.normalise(batch["noisy"])
+    return batch
 
 
 def _load_shard(path: Path) -> pa.Table:
@@ -256,14 +272,13 @@ def _open_arrays(staging: Path, split: str, rows: int, dim: int, sigmas: Sequenc
     return arrays
 
 
-def _encode_batch(clip: ClipModel, batch: dict, sigmas: Sequence[float]):
+def _encode_batch(clip: ClipModel, batch: dict, sigmas: Sequence[float], standardised: bool):
     """Embeddings [b, 1 + len(sigmas), d] of a batch; invalid frames stay zero."""
     import torch
 
     valid = batch["valid"]
     every = bool(valid.all())
-    clean = batch["clean"].permute(0, 3, 1, 2)[:, None]  # HWC bytes as a [b, 1, 3, H, W] view
-    views = [clean] + ([batch["noisy"]] if sigmas else [])
+    views = [batch["clean"][:, None]] + ([batch["noisy"]] if sigmas else [])  # [b, v, 3, H, W]
     out = torch.zeros(len(valid), 1 + len(sigmas), clip.source.model_cfg["embed_dim"])
     column = 0
     for view in views:
@@ -271,9 +286,9 @@ def _encode_batch(clip: ClipModel, batch: dict, sigmas: Sequence[float]):
         count, width = pixels.shape[:2]
         if count:
             pixels = pixels.to(clip.device, non_blocking=True).flatten(0, 1)
-            if clip.device.type == "cpu":
-                pixels = pixels.contiguous()
-            encoded = clip.encode_images(clip.preprocess.normalise(pixels)).view(count, width, -1)
+            if not standardised:
+                pixels = clip.preprocess.normalise(pixels)
+            encoded = clip.encode_images(pixels).view(count, width, -1)
             out[slice(None) if every else valid, column : column + width] = encoded.cpu()
         column += width
     return out
@@ -292,6 +307,7 @@ def _embed_shard(
     """Embed one shard into rows offset.. of the arrays; returns invalid local rows -> reason."""
     import torch
 
+    standardised = clip.device.type == "cpu"
     table = _load_shard(shard)
     dataset = FrameDataset(
         table.column("image").combine_chunks(),
@@ -303,6 +319,7 @@ def _embed_shard(
     loader = torch.utils.data.DataLoader(
         dataset,
         batch_size=batch_size,
+        collate_fn=functools.partial(standardised_batch, clip.preprocess) if standardised else None,
         num_workers=workers,
         pin_memory=clip.device.type == "cuda",
         prefetch_factor=4 if workers else None,
@@ -312,7 +329,7 @@ def _embed_shard(
     start = 0
     with torch.inference_mode():
         for batch in loader:
-            embeddings = _encode_batch(clip, batch, sigmas).numpy().astype(DTYPE)
+            embeddings = _encode_batch(clip, batch, sigmas, standardised).numpy().astype(DTYPE)
             stop = start + len(embeddings)
             for view, key in enumerate(keys):
                 arrays[key][offset + start : offset + stop] = embeddings[:, view]
