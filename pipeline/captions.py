@@ -29,7 +29,7 @@ from pipeline.workspace import file_sha256
 
 log = logging.getLogger(__name__)
 
-CAPTION_VERSION = 2
+CAPTION_VERSION = 3
 KEEP_PHRASE = 0.8
 KEY_COLUMNS = ("segment_id", "frame_index")
 CAPTION_COLUMN = "caption"
@@ -42,28 +42,76 @@ SUBJECTS = ("a highway", "a motorway", "the road ahead", "a dash-cam view of a h
 # Phrasings per attribute value; the keys are the scene struct's values as strings.
 PHRASES: dict[str, dict[str, tuple[str, ...]]] = {
     "time_of_day": {
-        "day": ("in daylight", "during the day", "in broad daylight", "at midday"),
-        "dusk": ("at dusk", "at sunset", "in the evening twilight", "at dusk with a red sky"),
-        "night": ("at night", "in the dark of night", "at nighttime", "at night in the dark"),
+        "day": (
+            "in daylight",
+            "during the day",
+            "in broad daylight",
+            "at midday",
+            "in the daytime",
+            "in the afternoon",
+        ),
+        "dusk": (
+            "at dusk",
+            "at sunset",
+            "in the evening twilight",
+            "at dusk with a red sky",
+            "in the evening",
+            "under the setting sun",
+        ),
+        "night": (
+            "at night",
+            "in the dark of night",
+            "at nighttime",
+            "at night in the dark",
+            "on a dark road at night",
+        ),
     },
     "weather": {
-        "clear": ("under a clear sky", "in clear weather", "with good visibility"),
-        "rain": ("in the rain", "in heavy rain", "on a wet road in the rain", "in rainy weather"),
-        "fog": ("in thick fog", "in dense fog", "in foggy weather", "in fog and mist"),
+        "clear": (
+            "under a clear sky",
+            "in clear weather",
+            "with good visibility",
+            "under a blue sky",
+            "on a dry road in clear weather",
+        ),
+        "rain": (
+            "in the rain",
+            "in heavy rain",
+            "on a wet road in the rain",
+            "in rainy weather",
+            "in a downpour",
+            "with puddles on a wet road",
+        ),
+        "fog": (
+            "in thick fog",
+            "in dense fog",
+            "in foggy weather",
+            "in fog and mist",
+            "in a hazy mist",
+            "in fog with low visibility",
+        ),
     },
     "lead_vehicle": {
-        "none": ("with an empty road ahead", "with no car in front", "with nothing ahead of us"),
+        "none": (
+            "with an empty road ahead",
+            "with no car in front",
+            "with nothing ahead of us",
+            "with no vehicle ahead",
+        ),
         "near": (
             "with a car close ahead",
             "with a car right in front of us",
             "following a car at a short distance",
-            "with a vehicle very close ahead",
+            "with a vehicle very close to us",
+            "with a car a few metres ahead",
+            "tailgating the car in front",
         ),
         "far": (
             "with a car far ahead",
             "with a car in the distance",
             "with a vehicle far down the road",
             "with a distant car ahead",
+            "with a long gap to the car ahead",
         ),
     },
     "curve": {
@@ -87,8 +135,9 @@ PHRASES: dict[str, dict[str, tuple[str, ...]]] = {
             "with road works",
             "through a construction zone",
             "with traffic cones and road works",
+            "through a work zone with traffic cones",
         ),
-        "false": ("without road works", "with no construction"),
+        "false": ("without road works", "with no construction", "with no road works"),
     },
 }
 

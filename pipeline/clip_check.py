@@ -5,6 +5,10 @@ it (concept_sets/scene_terms.py) score every frame of a split by their mean cosi
 with the frame's image embedding; the AUROC of that score separating the frames that have the
 value from those that do not says how well the concept bottleneck can see it (0.5 is chance).
 A value without positive or negative frames in the split, or without statements, gets no AUROC.
+Time of day and weather are fixed per route and road works per segment, so each row also records
+how many routes its positive and negative frames come from: with fewer than MIN_ROUTES on a side
+the AUROC says more about those routes than about the attribute (a warning is logged); check on
+a split with many short routes (for example a synthetic dataset of many 4 s segments).
 
 The headline figure is the mean over the attributes of HEADLINE (each attribute the mean of its
 listed values): time of day, weather, lead vehicle near or far, curve direction, road works.
@@ -60,11 +64,14 @@ RESULTS_SCHEMA = pa.schema(
         pa.field("auroc", pa.float64()),
         pa.field("n_pos", pa.int64()),
         pa.field("n_neg", pa.int64()),
+        pa.field("pos_routes", pa.int64()),
+        pa.field("neg_routes", pa.int64()),
         pa.field("statements", pa.int64()),
         pa.field("checked_at", pa.timestamp("s", tz="UTC")),
     ]
 )
 SCORE_BATCH = 128
+MIN_ROUTES = 3
 
 
 def auroc(scores: np.ndarray, positive: np.ndarray) -> float:
@@ -90,6 +97,8 @@ class AttributeRow:
     n_neg: int
     statements: int
     headline: bool
+    pos_routes: int = 0
+    neg_routes: int = 0
 
 
 @dataclass
@@ -146,11 +155,21 @@ def _frame_values(scenes: list[dict]) -> dict[str, np.ndarray]:
     return keys
 
 
+def route_of(segment_id: str) -> str:
+    """The route part of a `dongle|route/segment` id."""
+    return segment_id.rsplit("/", 1)[0]
+
+
 def score_attributes(
-    image: np.ndarray, text: np.ndarray, statements: list[str], scenes: list[dict]
+    image: np.ndarray,
+    text: np.ndarray,
+    statements: list[str],
+    scenes: list[dict],
+    routes: list[str] | None = None,
 ) -> list[AttributeRow]:
     """The AUROC of every scene attribute value, given L2-normalised embeddings."""
     similarity = image @ text.T
+    route = np.array(routes if routes is not None else [""] * len(scenes))
     naming = statements_naming(statements)
     rows = []
     for key, has_value in _frame_values(scenes).items():
@@ -166,9 +185,37 @@ def score_attributes(
                 n_neg=int((~has_value).sum()),
                 statements=len(indices),
                 headline=value in HEADLINE.get(attribute, ()),
+                pos_routes=len(set(route[has_value])),
+                neg_routes=len(set(route[~has_value])),
             )
         )
     return rows
+
+
+def _warn_thin(rows: list[AttributeRow], split: str) -> None:
+    """Log the headline values whose frames come from too few routes for a meaningful AUROC."""
+    thin = [
+        f"{r.attribute}={r.value}"
+        for r in rows
+        if r.headline and r.n_pos and r.n_neg and min(r.pos_routes, r.neg_routes) < MIN_ROUTES
+    ]
+    if thin:
+        log.warning(
+            "%s split: %s vary over fewer than %d routes; for an attribute fixed per route or "
+            "segment the AUROC then measures those routes, not the attribute",
+            split,
+            ", ".join(thin),
+            MIN_ROUTES,
+        )
+
+
+def _with_schema(table: pa.Table) -> pa.Table:
+    """An older results table in the current schema (columns it lacks are null)."""
+    columns = [
+        table.column(f.name) if f.name in table.column_names else pa.nulls(len(table), f.type)
+        for f in RESULTS_SCHEMA
+    ]
+    return pa.Table.from_arrays(columns, names=RESULTS_SCHEMA.names).cast(RESULTS_SCHEMA)
 
 
 def store_results(ws: Workspace, result: CheckResult) -> Path:
@@ -192,6 +239,8 @@ def store_results(ws: Workspace, result: CheckResult) -> Path:
                 "auroc": None if math.isnan(r.auroc) else r.auroc,
                 "n_pos": r.n_pos,
                 "n_neg": r.n_neg,
+                "pos_routes": r.pos_routes,
+                "neg_routes": r.neg_routes,
                 "statements": r.statements,
                 "checked_at": now,
             }
@@ -201,7 +250,7 @@ def store_results(ws: Workspace, result: CheckResult) -> Path:
     )
     tables = [new]
     if path.is_file():
-        old = pq.read_table(path).cast(RESULTS_SCHEMA)
+        old = _with_schema(pq.read_table(path))
         same = None
         for name in KEY_FIELDS:
             match = pc.equal(old.column(name), getattr(result, name))
@@ -247,8 +296,15 @@ def check_clip(
         dataset=dataset_id,
         split=split,
         frames=len(frames),
-        rows=score_attributes(image, text, statements, frames.captions.scenes),
+        rows=score_attributes(
+            image,
+            text,
+            statements,
+            frames.captions.scenes,
+            [route_of(segment_id) for segment_id, _ in frames.captions.keys],
+        ),
     )
+    _warn_thin(result.rows, split)
     result.results_path = store_results(ws, result)
     log.info("clip check %s on %s/%s: mean AUROC %.3f", source.name, dataset_id, split, result.mean)
     return result

@@ -10,6 +10,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from concept_sets.scene_terms import scene_terms, statement_values
 from pipeline.captions import (
     PHRASES,
     SUBJECTS,
@@ -142,3 +143,13 @@ def test_bad_caption_files(tmp_path: Path, name, content, error, message):
         path.write_text(content)
     with pytest.raises(error, match=message.replace("(", r"\(").replace(")", r"\)")):
         load_caption_file(path)
+
+
+def test_phrases_use_the_scene_terms_of_their_own_value_only():
+    """Captions teach the words `clip check` reads: each phrase names its value, never another."""
+    terms = scene_terms()
+    for attribute, table in PHRASES.items():
+        for value, phrases in table.items():
+            named = [statement_values(f"{TEMPLATE} a road {p}", terms) for p in phrases]
+            assert all(n <= {f"{attribute}={value}"} for n in named), (attribute, value, named)
+            assert sum(bool(n) for n in named) >= 2, (attribute, value)

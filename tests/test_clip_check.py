@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import logging
 import math
 from pathlib import Path
 
@@ -67,12 +68,14 @@ def test_score_attributes_uses_the_statements_naming_each_value():
     text = np.eye(3)[:2]  # fog -> axis 0, rain -> axis 1
     scenes = [_scene("fog"), _scene("fog"), _scene("rain"), _scene("clear")]
     image = np.array([[1, 0, 0], [0.9, 0.1, 0], [0, 1, 0], [0, 0, 1.0]])
-    rows = {
-        f"{r.attribute}={r.value}": r for r in score_attributes(image, text, statements, scenes)
-    }
+    routes = ["a", "b", "a", "c"]
+    scored = score_attributes(image, text, statements, scenes, routes)
+    rows = {f"{r.attribute}={r.value}": r for r in scored}
     assert rows["weather=fog"].auroc == 1.0 and rows["weather=rain"].auroc == 1.0
     assert (rows["weather=fog"].n_pos, rows["weather=fog"].n_neg) == (2, 2)
     assert rows["weather=fog"].statements == 1 and rows["weather=fog"].headline
+    assert (rows["weather=fog"].pos_routes, rows["weather=fog"].neg_routes) == (2, 2)
+    assert (rows["weather=rain"].pos_routes, rows["weather=rain"].neg_routes) == (1, 3)
     assert math.isnan(rows["weather=clear"].auroc)  # no statement names it
     assert math.isnan(rows["time_of_day=day"].auroc)  # every frame is day: one class
     assert not rows["road_works=false"].headline and rows["road_works=true"].headline
@@ -106,12 +109,28 @@ def test_results_table_replaces_only_its_own_rows(tmp_path: Path):
     assert all(r["n_pos"] == 3 and r["n_neg"] == 4 for r in table)
 
 
-def test_bad_input(tmp_path: Path):
+def test_results_table_written_before_the_route_columns_still_takes_rows(tmp_path: Path):
+    ws = Workspace(tmp_path)
+    row = AttributeRow("weather", "fog", 0.7, 3, 4, 1, True, pos_routes=2, neg_routes=3)
+    path = store_results(ws, CheckResult("tiny", True, "set", "ds", "test", 7, [row]))
+    old = pq.read_table(path).drop_columns(["pos_routes", "neg_routes"])
+    pq.write_table(old, path)
+    store_results(ws, CheckResult("clip:x", False, "set", "ds", "test", 7, [row]))
+    table = sorted(pq.read_table(path).to_pylist(), key=lambda r: r["clip"])
+    assert [(r["clip"], r["pos_routes"]) for r in table] == [("clip:x", 2), ("tiny", None)]
+
+
+def test_bad_input(tmp_path: Path, caplog: pytest.LogCaptureFixture):
     ws = Workspace(tmp_path)
     plain = make_dataset(ws, frames_per_split=4)
     with pytest.raises(InputDataError, match="no scene attributes"):
         check_clip(ws, dataset=plain, device="cpu")
     scened = make_scene_dataset(ws, frames_per_segment=2, segments_per_split=1)
+    with caplog.at_level(logging.WARNING, logger="pipeline.clip_check"):
+        thin = check_clip(ws, dataset=scened, device="cpu")
+    left = next(r for r in thin.rows if (r.attribute, r.value) == ("curve", "left"))
+    assert (left.pos_routes, left.neg_routes) == (1, 1)
+    assert "curve=left" in caplog.text and "fewer than 3 routes" in caplog.text
     with pytest.raises(UsageError, match="--split 'dev'"):
         check_clip(ws, dataset=scened, split="dev")
     with pytest.raises(NotFoundError):
@@ -126,7 +145,7 @@ def test_bad_input(tmp_path: Path):
 # A small run: frames whose look follows time of day, weather and curve (tests/test_clip_train.py),
 # 9 segments per split; the test split's frames are unseen (other noise, other segments).
 SMALL_TRAIN = TrainConfig(epochs=8, batch_size=16, frame_stride=1)
-MARGIN = 0.1  # measured: untrained 0.49, trained 0.64 (time of day 0.70, weather 0.72)
+MARGIN = 0.1  # measured: untrained 0.49, trained 0.67 (time of day 0.75, weather 0.76)
 
 
 @pytest.fixture(scope="module")

@@ -25,6 +25,7 @@ from tests.dataset_factory import make_dataset
 
 runner = CliRunner()
 FAST = TrainConfig(epochs=2, batch_size=8, frame_stride=1)
+ONE_EPOCH = TrainConfig(epochs=1, batch_size=8, frame_stride=1)
 TIMES = ("day", "dusk", "night")
 WEATHERS = ("clear", "rain", "fog")
 BRIGHTNESS = {"day": 220, "dusk": 130, "night": 30}
@@ -103,6 +104,18 @@ def ws(tmp_path: Path) -> Workspace:
     return Workspace(tmp_path / "ws")
 
 
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory):
+    """One FAST training run shared by the tests that only read its artefact."""
+    ws = Workspace(tmp_path_factory.mktemp("clip-train") / "ws")
+    dataset_id = make_scene_dataset(ws)
+    return (
+        ws,
+        dataset_id,
+        train_clip(ws, dataset=dataset_id, config=FAST, device="cpu", name="mine"),
+    )
+
+
 def test_warmup_cosine_schedule():
     factor = warmup_cosine(4, 20)
     values = [factor(step) for step in range(20)]
@@ -111,9 +124,8 @@ def test_warmup_cosine_schedule():
     assert all(a >= b for a, b in itertools.pairwise(values[3:]))
 
 
-def test_train_publishes_a_clip_that_other_stages_accept(ws: Workspace):
-    dataset_id = make_scene_dataset(ws)
-    result = train_clip(ws, dataset=dataset_id, config=FAST, device="cpu", name="mine")
+def test_train_publishes_a_clip_that_other_stages_accept(trained):
+    ws, dataset_id, result = trained
     assert not result.cache_hit and result.frames == {"train": 24, "validation": 24}
     assert [m["epoch"] for m in result.metrics] == [1, 2]
     for row in result.metrics:
@@ -131,11 +143,13 @@ def test_train_publishes_a_clip_that_other_stages_accept(ws: Workspace):
     source = resolve_clip(result.spec, ws=ws)
     assert not source.untrained and source.weights_hash == extra["weights_sha256"]
     assert resolve_clip("clip:mine", ws=ws).weights_hash == source.weights_hash
-    trained, untrained = load_clip(source, ws=ws), load_clip("tiny")
+    trained_clip, untrained = load_clip(source, ws=ws), load_clip("tiny")
     changed = [
         not np.allclose(a.numpy(), b.numpy())
         for a, b in zip(
-            trained.model.state_dict().values(), untrained.model.state_dict().values(), strict=True
+            trained_clip.model.state_dict().values(),
+            untrained.model.state_dict().values(),
+            strict=True,
         )
     ]
     assert any(changed)
@@ -148,9 +162,8 @@ def test_train_publishes_a_clip_that_other_stages_accept(ws: Workspace):
     assert image_manifest.extra["clip_untrained"] is False
 
 
-def test_second_call_is_a_cache_hit(ws: Workspace, monkeypatch: pytest.MonkeyPatch):
-    dataset_id = make_scene_dataset(ws)
-    first = train_clip(ws, dataset=dataset_id, config=FAST, device="cpu")
+def test_second_call_is_a_cache_hit(trained, monkeypatch: pytest.MonkeyPatch):
+    ws, dataset_id, first = trained
     monkeypatch.setattr(clip_train, "fit", lambda *a, **k: pytest.fail("trained again"))
     again = train_clip(ws, dataset=dataset_id, config=FAST, device="cpu")
     assert again.cache_hit and again.clip_id == first.clip_id
@@ -158,27 +171,23 @@ def test_second_call_is_a_cache_hit(ws: Workspace, monkeypatch: pytest.MonkeyPat
 
 
 def test_interrupted_training_resumes_to_the_same_weights(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    trained, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ):
-    straight_ws, resumed_ws = Workspace(tmp_path / "a"), Workspace(tmp_path / "b")
-    config = TrainConfig(epochs=3, batch_size=8, frame_stride=1)
-    straight = train_clip(
-        straight_ws, dataset=make_scene_dataset(straight_ws), config=config, device="cpu"
-    )
-
+    straight_ws, _, straight = trained
+    resumed_ws = Workspace(tmp_path / "b")
     dataset_id = make_scene_dataset(resumed_ws)
     real_evaluate = clip_train.evaluate
     calls = []
 
-    def stop_in_epoch_two(*args, **kwargs):
+    def stop_in_the_last_epoch(*args, **kwargs):
         calls.append(1)
-        if len(calls) == 2:
+        if len(calls) == FAST.epochs:
             raise KeyboardInterrupt
         return real_evaluate(*args, **kwargs)
 
-    monkeypatch.setattr(clip_train, "evaluate", stop_in_epoch_two)
+    monkeypatch.setattr(clip_train, "evaluate", stop_in_the_last_epoch)
     with pytest.raises(KeyboardInterrupt):
-        train_clip(resumed_ws, dataset=dataset_id, config=config, device="cpu")
+        train_clip(resumed_ws, dataset=dataset_id, config=FAST, device="cpu")
     assert not resumed_ws.exists("clip", straight.clip_id)
     state = resumed_ws.staging_path("clip", straight.clip_id) / ".resume" / "state.pt"
     assert state.is_file()
@@ -192,10 +201,10 @@ def test_interrupted_training_resumes_to_the_same_weights(
         return real_for_epoch(self, epoch)
 
     monkeypatch.setattr(clip_train.FrameCaptions, "for_epoch", record)
-    resumed = train_clip(resumed_ws, dataset=dataset_id, config=config, device="cpu")
+    resumed = train_clip(resumed_ws, dataset=dataset_id, config=FAST, device="cpu")
     assert resumed.clip_id == straight.clip_id
-    assert [e for e in epochs_run if isinstance(e, int)] == [1, 2]
-    assert [m["epoch"] for m in resumed.metrics] == [1, 2, 3]
+    assert [e for e in epochs_run if isinstance(e, int)] == list(range(1, FAST.epochs))
+    assert [m["epoch"] for m in resumed.metrics] == list(range(1, FAST.epochs + 1))
     weights = [
         ws.manifest("clip", straight.clip_id).extra["weights_sha256"]
         for ws in (straight_ws, resumed_ws)
@@ -228,7 +237,7 @@ def test_train_from_a_caption_file_on_a_dataset_without_scenes(ws: Workspace, tm
     captions = _write_captions(tmp_path / "captions.csv", rows)
     with pytest.raises(InputDataError, match="pass --captions FILE"):
         train_clip(ws, dataset=dataset_id, config=FAST, device="cpu")
-    result = train_clip(ws, dataset=dataset_id, captions=captions, config=FAST, device="cpu")
+    result = train_clip(ws, dataset=dataset_id, captions=captions, config=ONE_EPOCH, device="cpu")
     assert result.frames["train"] == 10
     extra = ws.manifest("clip", result.clip_id).extra
     assert extra["captions"]["source"] == "file"
@@ -266,7 +275,7 @@ def test_bad_dataset_and_init(ws: Workspace, tmp_path: Path):
 
 
 def test_cli_train_prints_the_clip_spec(ws: Workspace):
-    dataset_id = make_scene_dataset(ws)
+    dataset_id = make_scene_dataset(ws, frames_per_segment=4, segments_per_split=2)
     args = ["--workspace", str(ws.root), "clip", "train", "--dataset", dataset_id]
     fast = ["--epochs", "1", "--batch-size", "8", "--frame-stride", "1", "--device", "cpu"]
     result = runner.invoke(app, [*args, *fast])

@@ -54,7 +54,9 @@ def _print_check(result: CheckResult) -> None:
         f"({result.frames} frames)",
         highlight=False,
     )
-    table = Table("attribute", "value", "AUROC", "n_pos", "n_neg", "statements", "headline")
+    table = Table(
+        "attribute", "value", "AUROC", "n_pos", "n_neg", "routes +/-", "statements", "headline"
+    )
     for row in result.rows:
         table.add_row(
             row.attribute,
@@ -62,6 +64,7 @@ def _print_check(result: CheckResult) -> None:
             _fmt(row.auroc),
             str(row.n_pos),
             str(row.n_neg),
+            f"{row.pos_routes}/{row.neg_routes}",
             str(row.statements),
             "yes" if row.headline else "",
         )
