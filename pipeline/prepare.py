@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 PARTS_DIR = "parts"
 LISTING_REJECTS = "_listing_rejects.json"
 PART_INFO = "part.json"
+UNEXPECTED = "unexpected_error"
 
 
 @dataclass
@@ -68,7 +69,7 @@ def run_segment(ref: SegmentRef, config: PrepareConfig, parts_dir: Path, threads
     except Exception as exc:  # a library crash on odd data is recorded, not fatal
         log.warning("segment %s failed unexpectedly: %r", ref.segment_id, exc)
         outcome = None
-        summary = {"reason": "unexpected_error", "detail": f"{type(exc).__name__}: {exc}"}
+        summary = {"reason": UNEXPECTED, "detail": f"{type(exc).__name__}: {exc}"}
     key = _segment_key(ref)
     if outcome is not None:
         summary = {**outcome.summary, "reason": outcome.reason, "detail": outcome.detail}
@@ -77,37 +78,57 @@ def run_segment(ref: SegmentRef, config: PrepareConfig, parts_dir: Path, threads
             pq.write_table(outcome.rows, tmp, compression="zstd")
             tmp.replace(parts_dir / f"{key}.parquet")
     summary.update(segment_id=ref.segment_id, route_id=ref.route_id, chunk=ref.chunk, key=key)
-    write_json_atomic(parts_dir / f"{key}.json", summary)
+    if summary["reason"] != UNEXPECTED:  # may not recur: a rerun tries it again
+        write_json_atomic(parts_dir / f"{key}.json", summary)
     return summary
+
+
+def _finished(parts_dir: Path, key: str) -> bool:
+    """A segment is done when its summary exists and, if it was kept, its rows do too."""
+    marker = parts_dir / f"{key}.json"
+    if not marker.is_file():
+        return False
+    return (
+        bool(json.loads(marker.read_text())["reason"]) or (parts_dir / f"{key}.parquet").is_file()
+    )
 
 
 def _process_all(
     refs: list[SegmentRef], config: PrepareConfig, parts_dir: Path, workers: int
 ) -> None:
     parts_dir.mkdir(parents=True, exist_ok=True)
-    todo = [r for r in refs if not (parts_dir / f"{_segment_key(r)}.json").is_file()]
+    todo = [r for r in refs if not _finished(parts_dir, _segment_key(r))]
     if len(todo) < len(refs):
         log.info("resuming: %d of %d segments already done", len(refs) - len(todo), len(refs))
     threads = max(1, (os.cpu_count() or 1) // workers)
     start, frames = time.monotonic(), 0
+    failed: list[dict] = []
     with progress_bar("prepare segments", len(refs)) as bar:
         bar.update(0, completed=len(refs) - len(todo))
 
         def done(summary: dict) -> None:
             nonlocal frames
             frames += summary.get("steps", 0) if not summary["reason"] else 0
+            if summary["reason"] == UNEXPECTED:
+                failed.append(summary)
             rate = frames / max(time.monotonic() - start, 1e-9)
             bar.update(0, advance=1, rate=f"{rate:.0f} frames/s")
 
         if workers == 1:
             for ref in todo:
                 done(run_segment(ref, config, parts_dir, threads))
-            return
-        context = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = [pool.submit(run_segment, ref, config, parts_dir, threads) for ref in todo]
-            for future in cf.as_completed(futures):
-                done(future.result())
+        else:
+            context = multiprocessing.get_context("spawn")
+            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+                jobs = [pool.submit(run_segment, ref, config, parts_dir, threads) for ref in todo]
+                for future in cf.as_completed(jobs):
+                    done(future.result())
+    if failed:
+        first = failed[0]
+        raise InputDataError(
+            f"{len(failed)} segment(s) failed unexpectedly, first {first['segment_id']}: "
+            f"{first['detail']}; finished segments are kept, rerun to retry the failed ones"
+        )
 
 
 def _load_summaries(parts_dirs: list[Path]) -> tuple[list[dict], list[dict]]:
@@ -284,6 +305,8 @@ def merge_parts(ws: Workspace, *, parts: list[str], name: str | None = None) -> 
     infos = [json.loads((ws.path("part", i) / PART_INFO).read_text()) for i in ids]
     first = infos[0]
     for info in infos[1:]:
+        if info["num_shards"] != first["num_shards"]:
+            raise UsageError("these parts were made with different --num-shards; merge one set")
         if info["dataset_id"] != first["dataset_id"]:
             raise UsageError(
                 "these parts belong to different datasets (source or parameters differ)"
@@ -305,6 +328,7 @@ def merge_parts(ws: Workspace, *, parts: list[str], name: str | None = None) -> 
         parameters={"config": first["config"]},
         schema_version=fmt.SCHEMA_VERSION,
     ) as (staging, manifest):
+        shutil.rmtree(staging / PARTS_DIR, ignore_errors=True)  # an interrupted single run's
         part_dirs = [ws.path("part", i) / PARTS_DIR for i in ids]
         _finalize(
             staging, ws.path(fmt.KIND, dataset_id), part_dirs, config, first["source"], dataset_id

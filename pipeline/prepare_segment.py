@@ -31,6 +31,7 @@ class PrepareConfig:
     lead_max_age_s: float = 0.1
     can_max_gap_s: float = 0.5
     max_frame_mismatch: int = 20
+    max_frame_offset_s: float = 0.05
     zero_speed_mps: float = 0.5
     max_zero_speed_share: float = 0.5
     max_no_lead_share: float = 0.5
@@ -54,8 +55,12 @@ class PrepareConfig:
             bad.append(f"--resize must be one of {', '.join(RESIZE_MODES)}, got {self.resize!r}")
         if not 1 <= self.jpeg_quality <= 100:
             bad.append(f"--jpeg-quality must be in [1, 100], got {self.jpeg_quality}")
-        if self.lead_lateral_m <= 0 or self.lead_max_age_s <= 0 or self.can_max_gap_s <= 0:
-            bad.append("--lead-lateral-m, --lead-max-age-s and --can-max-gap-s must be > 0")
+        positive = (self.lead_lateral_m, self.lead_max_age_s, self.can_max_gap_s)
+        if min(positive) <= 0 or self.max_frame_offset_s <= 0:
+            bad.append(
+                "--lead-lateral-m, --lead-max-age-s, --can-max-gap-s and --max-frame-offset-s "
+                "must be > 0"
+            )
         shares = (self.max_zero_speed_share, self.max_no_lead_share, self.max_uncovered_share)
         if not all(0 <= s <= 1 for s in shares):
             bad.append("the --max-*-share filters must be in [0, 1]")
@@ -142,8 +147,16 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
             f"(more than --max-frame-mismatch {config.max_frame_mismatch}): truncated video?",
         )
     usable = min(decoded.decoded, len(frame_times))
-    index, _ = align.frame_grid(frame_times[:usable], config.fps, config.segment_steps)
+    index, grid = align.frame_grid(frame_times[:usable], config.fps, config.segment_steps)
     t = frame_times[index]
+    offset = np.abs(t - grid)
+    if len(offset) and offset.max() > config.max_frame_offset_s:
+        step = int(np.argmax(offset))
+        raise SegmentDataError(
+            "frame_gap",
+            f"no frame within --max-frame-offset-s {config.max_frame_offset_s:g} of step {step} "
+            f"(nearest is {offset[step]:.3f} s away): dropped frames",
+        )
     steering, steer_ok = align.interpolate_signal(steer_t, steer, t, config.can_max_gap_s)
     speed_mps, speed_ok = align.interpolate_signal(speed_t, speed, t, config.can_max_gap_s)
     lead = align.select_lead(radar_t, radar_value, t, config.lead_lateral_m, config.lead_max_age_s)

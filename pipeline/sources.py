@@ -12,7 +12,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pipeline.comma2k19 import layout
-from pipeline.comma2k19.segment import Rejection, SegmentRef, discover_dir, discover_zip
+from pipeline.comma2k19.segment import (
+    Rejection,
+    SegmentRef,
+    discover_dir,
+    discover_dir_with_duplicates,
+    discover_zip,
+)
 from pipeline.errors import InputDataError, UsageError
 from pipeline.workspace import Workspace, canonical_json
 
@@ -94,9 +100,9 @@ def resolve_source(ws: Workspace, spec: SourceSpec) -> ResolvedSource:
     if spec.kind == "dir":
         if spec.path is None:
             raise UsageError("--source dir needs a path: --source dir --path ./Chunk_1")
-        refs = discover_dir(spec.path)
+        refs, duplicates = discover_dir_with_duplicates(spec.path)
         return ResolvedSource(
-            refs, [], dir_fingerprint(refs), {"source": "dir", "path": str(spec.path)}
+            refs, duplicates, dir_fingerprint(refs), {"source": "dir", "path": str(spec.path)}
         )
     if spec.kind == "synthetic":
         from pipeline.synthetic import generate_synthetic

@@ -18,7 +18,7 @@ from pipeline import prepare as prepare_module
 from pipeline.cli import app
 from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import discover_dir, open_segment
-from pipeline.errors import InputDataError
+from pipeline.errors import InputDataError, UsageError
 from pipeline.prepare import merge_parts, prepare
 from pipeline.prepare_segment import PrepareConfig
 from pipeline.sources import SourceSpec
@@ -285,6 +285,12 @@ def test_hub_source_end_to_end_records_the_revision(prepared, tmp_path, monkeypa
     assert "Traceback" not in out.output
 
 
+def _drop_frames(d: Path) -> None:
+    """Lose 1.5 s of frame times in the middle, as a recorder gap leaves them."""
+    times = np.load(d / layout.FRAME_TIMES)
+    save_array(d / layout.FRAME_TIMES, np.delete(times, np.arange(20, 50)))
+
+
 def _clone(segment_dir: Path, root: Path, k: int) -> Path:
     """A copy of one segment as route k of its own, so each can carry one kind of damage."""
     target = root / "Chunk_1" / f"00000000000000{k:02d}|2018-01-01--00-00-{k:02d}" / "0"
@@ -304,6 +310,7 @@ def test_bad_segments_are_rejected_with_their_reason(raw_tree, tmp_path):
         "video_shorter_than_frame_times": lambda d: factories.truncate_video(d, 0.4),
         "corrupt_video": lambda d: factories.corrupt_video(d),
         "can_coverage": lambda d: factories.cut_coverage_gap(d, 1.0, 2.5),
+        "frame_gap": _drop_frames,
     }
     expected = {}
     for k, (reason, hurt) in enumerate(damage.items()):
@@ -379,3 +386,66 @@ def test_quality_filters_reject_short_lead_less_and_standing_segments(raw_tree, 
     assert {r["segment_id"]: r["reason"] for r in rejects} == {
         sid: reason for sid, reason in expected.items() if reason != "kept"
     }
+
+
+def test_duplicate_segment_folders_are_rejected_once(raw_tree, tmp_path):
+    good = factories.segment_dirs(raw_tree)[0]
+    root = tmp_path / "dup"
+    first = _clone(good, root, 0)
+    copy = root / "Chunk_2" / first.parent.name / "0"
+    shutil.copytree(first, copy)
+    result = _prepare_dir(Workspace(tmp_path / "ws"), root, workers=2)
+    rejects = pq.read_table(result.path / fmt.REJECTS).to_pylist()
+    assert [(r["segment_id"], r["reason"]) for r in rejects] == [
+        (f"{first.parent.name}/0", "duplicate_segment")
+    ]
+    assert {r["segment_id"] for r in _rows(result)} == {f"{first.parent.name}/0"}
+
+
+def test_unexpected_failures_are_retried_not_published(raw_tree, tmp_path, monkeypatch):
+    import pipeline.prepare_segment as worker
+
+    ws = Workspace(tmp_path / "ws")
+    real = worker.process_segment
+    victim = discover_dir(raw_tree)[1].segment_id
+
+    def flaky(ref, *args):
+        if ref.segment_id == victim:
+            raise MemoryError("out of memory")
+        return real(ref, *args)
+
+    monkeypatch.setattr(prepare_module, "process_segment", flaky)
+    with pytest.raises(InputDataError, match=r"failed unexpectedly.*rerun to retry"):
+        _prepare_dir(ws, raw_tree)
+    assert not ws.manifests("dataset")
+    monkeypatch.setattr(prepare_module, "process_segment", real)
+    result = _prepare_dir(ws, raw_tree)
+    assert victim in {r["segment_id"] for r in _rows(result)}
+
+
+def test_merge_refuses_parts_of_different_partitions(prepared, tmp_path):
+    ws = Workspace(tmp_path / "ws")
+    two = _prepare_dir(ws, prepared[1], num_shards=2, shard_index=0)
+    three = _prepare_dir(ws, prepared[1], num_shards=3, shard_index=1)
+    with pytest.raises(UsageError, match="different --num-shards"):
+        merge_parts(ws, parts=[two.dataset_id, three.dataset_id])
+
+
+def test_upper_case_zip_names_are_read_as_zips(prepared, tmp_path):
+    result, tree = prepared
+    archive = factories.zip_tree(tree, tmp_path / "CHUNK_1.ZIP")
+    zipped = prepare(
+        Workspace(tmp_path / "ws"), source=SourceSpec(kind="zip", path=archive), config=SMALL
+    )
+    assert len(_rows(zipped)) == len(_rows(result))
+
+
+def test_a_kept_segment_whose_rows_are_gone_is_redone(tmp_path):
+    parts = tmp_path / "parts"
+    parts.mkdir()
+    (parts / "k1.json").write_text(json.dumps({"reason": ""}))
+    (parts / "k2.json").write_text(json.dumps({"reason": "no_lead"}))
+    (parts / "k3.json").write_text(json.dumps({"reason": ""}))
+    (parts / "k3.parquet").write_bytes(b"rows")
+    finished = {k: prepare_module._finished(parts, k) for k in ("k1", "k2", "k3", "k4")}
+    assert finished == {"k1": False, "k2": True, "k3": True, "k4": False}

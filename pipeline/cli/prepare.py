@@ -46,6 +46,9 @@ def prepare_command(
     lead_lateral_m: float = typer.Option(DEFAULTS.lead_lateral_m, help="Lead lane half-width."),
     lead_max_age_s: float = typer.Option(DEFAULTS.lead_max_age_s, help="Max radar track age."),
     can_max_gap_s: float = typer.Option(DEFAULTS.can_max_gap_s, help="Max CAN sample gap."),
+    max_frame_offset_s: float = typer.Option(
+        DEFAULTS.max_frame_offset_s, help="Reject segments whose kept frame is this far off grid."
+    ),
     max_zero_speed_share: float = typer.Option(DEFAULTS.max_zero_speed_share),
     max_no_lead_share: float = typer.Option(DEFAULTS.max_no_lead_share),
     max_uncovered_share: float = typer.Option(DEFAULTS.max_uncovered_share),
@@ -68,6 +71,7 @@ def prepare_command(
         lead_lateral_m=lead_lateral_m,
         lead_max_age_s=lead_max_age_s,
         can_max_gap_s=can_max_gap_s,
+        max_frame_offset_s=max_frame_offset_s,
         max_zero_speed_share=max_zero_speed_share,
         max_no_lead_share=max_no_lead_share,
         max_uncovered_share=max_uncovered_share,

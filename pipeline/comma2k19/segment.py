@@ -35,7 +35,7 @@ class SegmentRef:
 
     @property
     def in_zip(self) -> bool:
-        return self.container.endswith(".zip")
+        return self.container.lower().endswith(".zip")
 
 
 @dataclass(frozen=True)
@@ -79,21 +79,35 @@ def _ref(parts: tuple[str, ...], container: str, prefix: str) -> SegmentRef:
 
 def discover_dir(root: Path) -> list[SegmentRef]:
     """Every segment folder under root (`<dongle>|<route>/<segment>/` with Comma2k19 files)."""
+    return discover_dir_with_duplicates(root)[0]
+
+
+def discover_dir_with_duplicates(root: Path) -> tuple[list[SegmentRef], list[Rejection]]:
+    """Segment folders under root, one per segment id; later copies of an id are rejections."""
     if not root.is_dir():
         raise InputDataError(f"{root} is not a folder")
-    found: dict[str, SegmentRef] = {}
+    folders: dict[str, SegmentRef] = {}
     for marker in SEGMENT_MARKERS:
         for path in root.rglob(marker):
             folder = path.parent
             parts = folder.relative_to(root.parent).parts
             if len(parts) >= 2 and parts[-1].isdigit():
-                found.setdefault(str(folder), _ref(parts, str(folder), ""))
-    if not found:
+                folders.setdefault(str(folder), _ref(parts, str(folder), ""))
+    if not folders:
         raise InputDataError(
             f"{root} is not a Comma2k19 tree: no segment folders "
             "(<dongle>|<route>/<segment>/ holding video.hevc or global_pose/)"
         )
-    return sorted(found.values(), key=lambda r: r.segment_id)
+    found: dict[str, SegmentRef] = {}
+    duplicates = []
+    for folder in sorted(folders):
+        ref = folders[folder]
+        if ref.segment_id in found:
+            detail = f"{folder} repeats {found[ref.segment_id].container}"
+            duplicates.append(Rejection(ref.segment_id, "duplicate_segment", detail))
+        else:
+            found[ref.segment_id] = ref
+    return sorted(found.values(), key=lambda r: r.segment_id), duplicates
 
 
 def is_unsafe_member(name: str) -> bool:
