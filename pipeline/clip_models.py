@@ -91,6 +91,17 @@ class ClipSource:
         }
 
 
+def decode_jpeg(jpeg: bytes) -> torch.Tensor | None:
+    """A JPEG as uint8 RGB [3, H, W] at its own size; None if it does not decode."""
+    import cv2
+    import numpy as np
+    import torch
+
+    data = np.frombuffer(jpeg, np.uint8)
+    hwc = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB) if data.size else None
+    return None if hwc is None else torch.from_numpy(hwc).permute(2, 0, 1)
+
+
 @dataclass(frozen=True)
 class FramePreprocess:
     """The model's image preprocessing on float CHW tensors in [0, 1] (picklable for workers)."""
@@ -124,6 +135,15 @@ class FramePreprocess:
             pixels = tvf.resize(pixels, min(self.size), interpolation=mode, antialias=True)
             pixels = tvf.center_crop(pixels, list(self.size))
         return pixels.clamp(0.0, 1.0)
+
+    def resize_uint8(self, chw: torch.Tensor) -> torch.Tensor:
+        """A decoded uint8 [3, H, W] frame at the model's input size, still uint8."""
+        import torch
+
+        if tuple(chw.shape[-2:]) == self.size:
+            return chw
+        resized = self.resize(chw.float() / 255)
+        return (resized * 255).round().clamp(0, 255).to(torch.uint8)
 
     def normalise(self, pixels: torch.Tensor) -> torch.Tensor:
         """Standardise [..., 3, H, W] pixels with the model's mean and std, in one fused pass.

@@ -41,6 +41,7 @@ from pipeline.clip_models import (
     ClipModel,
     ClipSource,
     FramePreprocess,
+    decode_jpeg,
     load_clip,
     resolve_clip,
     save_clip_dir,
@@ -187,22 +188,6 @@ def _param_groups(model: Any, weight_decay: float) -> list[dict]:
     ]
 
 
-def decode_frame(jpeg: bytes, preprocess: FramePreprocess) -> Any:
-    """One JPEG as uint8 RGB [3, H, W] at the model's input size; None if it does not decode."""
-    import cv2
-    import torch
-
-    data = np.frombuffer(jpeg, np.uint8)
-    bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if bgr is None:
-        return None
-    chw = torch.from_numpy(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)).permute(2, 0, 1)
-    if tuple(chw.shape[-2:]) == preprocess.size:
-        return chw
-    resized = preprocess.resize(chw.float() / 255)
-    return (resized * 255).round().clamp(0, 255).to(torch.uint8)
-
-
 def _decode(images: pa.ChunkedArray, preprocess: FramePreprocess, what: str):
     """Decode a split's JPEGs once into uint8 [n, 3, H, W] at the model size, and valid flags."""
     import torch
@@ -212,7 +197,8 @@ def _decode(images: pa.ChunkedArray, preprocess: FramePreprocess, what: str):
     valid = np.zeros(len(images), dtype=bool)
     with progress_bar(f"decode {what}", len(images)) as bar:
         for row, jpeg in enumerate(images.to_pylist()):
-            frame = decode_frame(jpeg or b"", preprocess)
+            decoded = decode_jpeg(jpeg or b"")
+            frame = None if decoded is None else preprocess.resize_uint8(decoded)
             if frame is not None:
                 pixels[row], valid[row] = frame, True
             bar.update(0, completed=row + 1)

@@ -42,7 +42,14 @@ import pyarrow.parquet as pq
 from concept_sets import registry as concept_registry
 from concept_sets.layout import KIND as CONCEPTS_KIND
 from pipeline import dataset_format as fmt
-from pipeline.clip_models import ClipModel, ClipSource, FramePreprocess, load_clip, resolve_clip
+from pipeline.clip_models import (
+    ClipModel,
+    ClipSource,
+    FramePreprocess,
+    decode_jpeg,
+    load_clip,
+    resolve_clip,
+)
 from pipeline.errors import InputDataError, NotFoundError, UsageError
 from pipeline.progress import progress_bar
 from pipeline.workspace import LATEST, Workspace, artifact_id
@@ -185,23 +192,17 @@ class FrameDataset:
         return len(self.segment_ids)
 
     def __getitem__(self, i: int) -> dict[str, Any]:
-        import cv2
         import torch
 
         height, width = self.preprocess.size
-        data = np.frombuffer(self.images[i].as_buffer(), np.uint8)
-        hwc = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB) if data.size else None
-        if hwc is None:
+        chw = decode_jpeg(self.images[i].as_buffer())
+        if chw is None:
             return {
                 "clean": torch.zeros(3, height, width, dtype=torch.uint8),
                 "noisy": torch.zeros(len(self.sigmas), 3, height, width),
                 "valid": False,
             }
-        chw = torch.from_numpy(hwc).permute(2, 0, 1)
-        clean = chw
-        if tuple(chw.shape[-2:]) != (height, width):
-            resized = self.preprocess.resize(chw.float() / 255)
-            clean = (resized * 255).round().clamp(0, 255).to(torch.uint8)
+        clean = self.preprocess.resize_uint8(chw)
         return {"clean": clean.contiguous(), "noisy": self.noisy(chw, i), "valid": True}
 
     def noisy(self, chw: torch.Tensor, i: int) -> torch.Tensor:
