@@ -27,7 +27,6 @@ import zipfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from pathlib import Path
 from urllib.parse import parse_qs, unquote, urlsplit
 
 import numpy as np
@@ -284,14 +283,4 @@ def tiny_chunk_zip(chunk: int, segments: int = 2) -> bytes:
             archive.writestr(f"{folder}/global_pose/frame_times", _npy(times))
             archive.writestr(f"{folder}/processed_log/CAN/speed/t", _npy(times))
             archive.writestr(f"{folder}/processed_log/CAN/speed/value", _npy(times[:, None]))
-    return buf.getvalue()
-
-
-def zip_tree(chunk_dir: Path) -> bytes:
-    """Zip an extracted `Chunk_N/` folder (e.g. synthetic segments) as the Hub's chunk zips are."""
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", zipfile.ZIP_STORED, allowZip64=True) as archive:
-        for path in sorted(chunk_dir.rglob("*")):
-            if path.is_file():
-                archive.write(path, path.relative_to(chunk_dir.parent).as_posix())
     return buf.getvalue()

@@ -266,10 +266,10 @@ def test_cli_prepares_synthetic_and_names_it(tmp_path):
 
 
 def test_hub_source_end_to_end_records_the_revision(prepared, tmp_path, monkeypatch):
-    from tests.hub_server import closed_endpoint, serve_hub, zip_tree
+    from tests.hub_server import closed_endpoint, serve_hub
 
     result, tree = prepared
-    data = zip_tree(tree / "Chunk_1")
+    data = factories.zip_tree(tree, tmp_path / "Chunk_1.zip").read_bytes()
     with serve_hub({"main": {"raw_data/Chunk_1.zip": data}}) as hub:
         monkeypatch.setenv("HF_ENDPOINT", hub.endpoint)
         ws = Workspace(tmp_path / "ws")
