@@ -12,27 +12,24 @@ a split with many short routes (for example a synthetic dataset of many 4 s segm
 
 The headline figure is the mean over the attributes of HEADLINE (each attribute the mean of its
 listed values): time of day, weather, lead vehicle near or far, curve direction, road works.
-Rows are stored in the workspace's results table `results/clip_check.parquet`, one row per
-(clip, concept set, dataset, split, attribute value); a rerun replaces its own rows.
+Rows go to the results table `clip_check` (pipeline/results.py; `pipeline query` reads it), one
+row per (clip, concept set, dataset, split, attribute value); a rerun replaces its own rows.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from concept_sets import registry as concept_registry
 from concept_sets.layout import BASE
 from concept_sets.scene_terms import scene_terms, statements_naming
 from pipeline import dataset_format as fmt
+from pipeline import results
 from pipeline.captions import CaptionSource, scene_value
 from pipeline.clip_models import TINY, ClipModel, load_clip, resolve_clip
 from pipeline.clip_train import load_frames
@@ -41,8 +38,7 @@ from pipeline.workspace import LATEST, Workspace
 
 log = logging.getLogger(__name__)
 
-RESULTS_DIR = "results"
-RESULTS_FILE = "clip_check.parquet"
+RESULTS_TABLE = "clip_check"
 HEADLINE: dict[str, tuple[str, ...]] = {
     "time_of_day": ("day", "dusk", "night"),
     "weather": ("clear", "rain", "fog"),
@@ -50,26 +46,6 @@ HEADLINE: dict[str, tuple[str, ...]] = {
     "curve": ("left", "right"),
     "road_works": ("true",),
 }
-KEY_FIELDS = ("clip", "concepts", "dataset", "split")
-RESULTS_SCHEMA = pa.schema(
-    [
-        pa.field("clip", pa.string()),
-        pa.field("clip_untrained", pa.bool_()),
-        pa.field("concepts", pa.string()),
-        pa.field("dataset", pa.string()),
-        pa.field("split", pa.string()),
-        pa.field("attribute", pa.string()),
-        pa.field("value", pa.string()),
-        pa.field("headline", pa.bool_()),
-        pa.field("auroc", pa.float64()),
-        pa.field("n_pos", pa.int64()),
-        pa.field("n_neg", pa.int64()),
-        pa.field("pos_routes", pa.int64()),
-        pa.field("neg_routes", pa.int64()),
-        pa.field("statements", pa.int64()),
-        pa.field("checked_at", pa.timestamp("s", tz="UTC")),
-    ]
-)
 SCORE_BATCH = 128
 MIN_ROUTES = 3
 
@@ -209,57 +185,34 @@ def _warn_thin(rows: list[AttributeRow], split: str) -> None:
         )
 
 
-def _with_schema(table: pa.Table) -> pa.Table:
-    """An older results table in the current schema (columns it lacks are null)."""
-    columns = [
-        table.column(f.name) if f.name in table.column_names else pa.nulls(len(table), f.type)
-        for f in RESULTS_SCHEMA
-    ]
-    return pa.Table.from_arrays(columns, names=RESULTS_SCHEMA.names).cast(RESULTS_SCHEMA)
-
-
 def store_results(ws: Workspace, result: CheckResult) -> Path:
-    """Write the rows into results/clip_check.parquet, replacing this check's earlier rows."""
+    """Write the rows into the clip_check results table, replacing this check's earlier rows."""
     import datetime as dt
 
-    path = ws.root / RESULTS_DIR / RESULTS_FILE
-    path.parent.mkdir(parents=True, exist_ok=True)
     now = dt.datetime.now(dt.timezone.utc).replace(microsecond=0)
-    new = pa.Table.from_pylist(
-        [
-            {
-                "clip": result.clip,
-                "clip_untrained": result.clip_untrained,
-                "concepts": result.concepts,
-                "dataset": result.dataset,
-                "split": result.split,
-                "attribute": r.attribute,
-                "value": r.value,
-                "headline": r.headline,
-                "auroc": None if math.isnan(r.auroc) else r.auroc,
-                "n_pos": r.n_pos,
-                "n_neg": r.n_neg,
-                "pos_routes": r.pos_routes,
-                "neg_routes": r.neg_routes,
-                "statements": r.statements,
-                "checked_at": now,
-            }
-            for r in result.rows
-        ],
-        schema=RESULTS_SCHEMA,
-    )
-    tables = [new]
-    if path.is_file():
-        old = _with_schema(pq.read_table(path))
-        same = None
-        for name in KEY_FIELDS:
-            match = pc.equal(old.column(name), getattr(result, name))
-            same = match if same is None else pc.and_(same, match)
-        tables.insert(0, old.filter(pc.invert(same)))
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    pq.write_table(pa.concat_tables(tables), tmp)
-    os.replace(tmp, path)
-    return path
+    rows = [
+        {
+            "clip": result.clip,
+            "clip_untrained": result.clip_untrained,
+            "concepts": result.concepts,
+            "dataset": result.dataset,
+            "split": result.split,
+            "attribute": r.attribute,
+            "value": r.value,
+            "headline": r.headline,
+            "auroc": None if math.isnan(r.auroc) else r.auroc,
+            "n_pos": r.n_pos,
+            "n_neg": r.n_neg,
+            "pos_routes": r.pos_routes,
+            "neg_routes": r.neg_routes,
+            "statements": r.statements,
+            "checked_at": now,
+        }
+        for r in result.rows
+    ]
+    with results.results_lock(ws):
+        results.replace_rows(ws, RESULTS_TABLE, rows)
+    return results.table_path(ws, RESULTS_TABLE)
 
 
 def check_clip(

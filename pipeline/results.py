@@ -5,12 +5,15 @@
     results/predictions.parquet   one row per frame, task and condition (key: run_id, split)
     results/concept_topk.parquet  one row per frame, condition and rank (key: run_id, split)
     results/concepts.parquet      statements by concept-set id (key: set_id)
+    results/clip_check.parquet    `pipeline clip check` AUROCs by attribute value
+                                  (key: clip, concepts, dataset, split)
 
 Writing a table replaces the rows whose key matches the new rows and keeps the rest, through a
 temporary file and a rename, so a re-evaluation never duplicates rows and readers never see
 half a file. Each file carries its schema version in the Parquet metadata; a file of another
 schema is refused rather than silently mixed. `connect` opens an in-memory DuckDB whose views
-(`runs`, `metrics`, `predictions`, `concept_topk`, `concepts`, `metric_summary`) read these
+(`runs`, `metrics`, `predictions`, `concept_topk`, `concepts`, `clip_check`,
+`metric_summary`) read these
 files, with file access outside results/ disabled and the configuration locked.
 """
 
@@ -132,6 +135,25 @@ CONCEPTS_SCHEMA = pa.schema(
         pa.field("rate", pa.float64()),
     ]
 )
+CLIP_CHECK_SCHEMA = pa.schema(
+    [
+        pa.field("clip", pa.string(), nullable=False),
+        pa.field("clip_untrained", pa.bool_()),
+        pa.field("concepts", pa.string(), nullable=False),
+        pa.field("dataset", pa.string(), nullable=False),
+        pa.field("split", pa.string(), nullable=False),
+        pa.field("attribute", pa.string()),
+        pa.field("value", pa.string()),
+        pa.field("headline", pa.bool_()),
+        pa.field("auroc", pa.float64()),
+        pa.field("n_pos", pa.int64()),
+        pa.field("n_neg", pa.int64()),
+        pa.field("pos_routes", pa.int64()),
+        pa.field("neg_routes", pa.int64()),
+        pa.field("statements", pa.int64()),
+        pa.field("checked_at", pa.timestamp("ms", tz="UTC")),
+    ]
+)
 
 
 @dataclass(frozen=True)
@@ -141,6 +163,7 @@ class TableSpec:
     name: str
     schema: pa.Schema
     key: tuple[str, ...]
+    writer: str = "pipeline evaluate"
 
     @property
     def file(self) -> str:
@@ -155,6 +178,12 @@ TABLES = {
         TableSpec("predictions", PREDICTIONS_SCHEMA, ("run_id", "split")),
         TableSpec("concept_topk", CONCEPT_TOPK_SCHEMA, ("run_id", "split")),
         TableSpec("concepts", CONCEPTS_SCHEMA, ("set_id",)),
+        TableSpec(
+            "clip_check",
+            CLIP_CHECK_SCHEMA,
+            ("clip", "concepts", "dataset", "split"),
+            "pipeline clip check",
+        ),
     )
 }
 # Mean, spread and range over P3's draws (one draw elsewhere): what the report reads.
@@ -206,7 +235,7 @@ def check_schema(path: Path, spec: TableSpec) -> None:
         raise InputDataError(
             f"{path} was written with another results schema (version "
             f"{(version or b'?').decode()}, this tool writes {SCHEMA_VERSION}); move it away and "
-            "run pipeline evaluate again"
+            f"run {spec.writer} again"
         )
 
 

@@ -15,8 +15,6 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.clip_check import (
     HEADLINE,
-    RESULTS_DIR,
-    RESULTS_FILE,
     AttributeRow,
     CheckResult,
     auroc,
@@ -26,6 +24,8 @@ from pipeline.clip_check import (
 )
 from pipeline.clip_train import TrainConfig, train_clip
 from pipeline.errors import InputDataError, NotFoundError, UsageError
+from pipeline.query import run_query
+from pipeline.results import table_path
 from pipeline.workspace import Workspace
 from tests.dataset_factory import make_dataset
 from tests.test_clip_train import make_scene_dataset
@@ -102,22 +102,22 @@ def test_results_table_replaces_only_its_own_rows(tmp_path: Path):
     store_results(ws, CheckResult("clip:x", False, "set", "ds", "test", 7, [row]))
     better = AttributeRow("weather", "fog", 0.9, 3, 4, 1, True)
     path = store_results(ws, CheckResult("clip:x", False, "set", "ds", "test", 7, [better]))
-    assert path == ws.root / RESULTS_DIR / RESULTS_FILE
+    assert path == table_path(ws, "clip_check")
     table = pq.read_table(path).to_pylist()
     assert sorted((r["clip"], r["auroc"]) for r in table) == [("clip:x", 0.9), ("tiny", 0.7)]
     assert {k for k in table[0]} >= {"clip", "concepts", "dataset", "split", "attribute", "auroc"}
     assert all(r["n_pos"] == 3 and r["n_neg"] == 4 for r in table)
 
 
-def test_results_table_written_before_the_route_columns_still_takes_rows(tmp_path: Path):
+def test_results_are_queryable_and_an_old_schema_is_refused(tmp_path: Path):
     ws = Workspace(tmp_path)
     row = AttributeRow("weather", "fog", 0.7, 3, 4, 1, True, pos_routes=2, neg_routes=3)
     path = store_results(ws, CheckResult("tiny", True, "set", "ds", "test", 7, [row]))
-    old = pq.read_table(path).drop_columns(["pos_routes", "neg_routes"])
-    pq.write_table(old, path)
-    store_results(ws, CheckResult("clip:x", False, "set", "ds", "test", 7, [row]))
-    table = sorted(pq.read_table(path).to_pylist(), key=lambda r: r["clip"])
-    assert [(r["clip"], r["pos_routes"]) for r in table] == [("clip:x", 2), ("tiny", None)]
+    found = run_query(ws, "select clip, value, auroc, pos_routes from clip_check")
+    assert found.rows == [("tiny", "fog", 0.7, 2)]
+    pq.write_table(pq.read_table(path).drop_columns(["pos_routes", "neg_routes"]), path)
+    with pytest.raises(InputDataError, match=r"another results schema.*pipeline clip check"):
+        store_results(ws, CheckResult("clip:x", False, "set", "ds", "test", 7, [row]))
 
 
 def test_bad_input(tmp_path: Path, caplog: pytest.LogCaptureFixture):
@@ -163,7 +163,7 @@ def test_trained_clip_is_clearly_better_than_untrained(small_run):
     assert before.clip_untrained and not after.clip_untrained
     assert abs(before.mean - 0.5) < 0.15
     assert after.mean >= before.mean + MARGIN, (before.per_attribute(), after.per_attribute())
-    stored = pq.read_table(ws.root / RESULTS_DIR / RESULTS_FILE).to_pylist()
+    stored = pq.read_table(table_path(ws, "clip_check")).to_pylist()
     assert {r["clip"] for r in stored} == {"tiny", trained.spec}
 
 
@@ -174,4 +174,4 @@ def test_cli_check_prints_the_table_and_the_mean(small_run):
     assert result.exit_code == 0, result.output
     assert "weather" in result.output and "mean AUROC:" in result.output
     assert "clip_untrained" not in result.output
-    assert RESULTS_FILE in result.output
+    assert "clip_check.parquet" in result.output
