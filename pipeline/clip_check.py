@@ -47,6 +47,7 @@ HEADLINE: dict[str, tuple[str, ...]] = {
     "road_works": ("true",),
 }
 SCORE_BATCH = 128
+TOP_K = 3
 MIN_ROUTES = 3
 
 
@@ -88,6 +89,7 @@ class CheckResult:
     split: str
     frames: int
     rows: list[AttributeRow] = field(default_factory=list)
+    examples: dict[str, list[str]] = field(default_factory=dict)
     results_path: Path | None = None
 
     def per_attribute(self) -> dict[str, float]:
@@ -166,6 +168,22 @@ def score_attributes(
             )
         )
     return rows
+
+
+def example_concepts(
+    image: np.ndarray, text: np.ndarray, statements: list[str], scenes: list[dict], k: int = TOP_K
+) -> dict[str, list[str]]:
+    """For each headline value, the k statements scoring highest on the first frame with it.
+
+    What a reader of an explanation sees: are the top concepts of a foggy frame about fog?
+    """
+    out = {}
+    for key, has_value in _frame_values(scenes).items():
+        attribute, value = key.split("=", 1)
+        if value in HEADLINE.get(attribute, ()) and has_value.any():
+            scores = text @ image[int(np.argmax(has_value))]
+            out[key] = [statements[i] for i in np.argsort(-scores, kind="stable")[:k]]
+    return out
 
 
 def _warn_thin(rows: list[AttributeRow], split: str) -> None:
@@ -256,6 +274,7 @@ def check_clip(
             frames.captions.scenes,
             [route_of(segment_id) for segment_id, _ in frames.captions.keys],
         ),
+        examples=example_concepts(image, text, statements, frames.captions.scenes),
     )
     _warn_thin(result.rows, split)
     result.results_path = store_results(ws, result)

@@ -1,8 +1,10 @@
 """`pipeline demo`: every stage end to end on synthetic data on a laptop CPU.
 
-prepare (synthetic) -> concepts perturb (5/10/15 %) -> embed (tiny CLIP) -> DCG -> DRIVE and
-its ablation -> evaluate -> report -> a DuckDB query. Every stage is content-addressed, so a
-second demo reuses what the first one made.
+prepare (synthetic) -> clip train (the tiny CLIP, on a second synthetic dataset of many short
+segments from many routes, so that every scene attribute varies) -> clip check (untrained and
+trained, on that dataset's test routes) -> concepts perturb (5/10/15 %) -> embed (the trained
+CLIP) -> DCG -> DRIVE and its ablation -> evaluate -> report -> a DuckDB query. Every stage is
+content-addressed, so a second demo reuses what the first one made.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from dataclasses import dataclass, field
 
 from concept_sets.perturb import perturb_sets
 from concept_sets.registry import resolve_set
+from pipeline.clip_check import CheckResult, check_clip
+from pipeline.clip_train import ClipTrainResult, TrainConfig, train_clip
 from pipeline.embed import embed
 from pipeline.prepare import PrepareResult, prepare
 from pipeline.prepare_segment import PrepareConfig
@@ -28,6 +32,8 @@ from training.evaluate import evaluate
 log = logging.getLogger(__name__)
 
 DEMO_NAME = "demo"
+SCENES_NAME = "demo-scenes"
+SCENE_SPLITS = (0.7, 0.1, 0.2)
 STUDY_RATES = (0.05, 0.1, 0.15)
 ABLATION = {"A": (), "A+Ci+Si": ("ci", "si"), "A+Co+So": ("co", "so")}
 DEMO_QUERY = (
@@ -48,6 +54,9 @@ class DemoConfig:
     seed: int = 0
     workers: int = 2
     clip: str = "tiny"
+    scene_segments: int = 120
+    scene_seconds: float = 4.0
+    clip_epochs: int = TrainConfig.epochs
 
 
 @dataclass
@@ -60,6 +69,7 @@ class DemoSummary:
     query: str = DEMO_QUERY
     query_result: str = ""
     clip_untrained: bool = True
+    clip_checks: list[CheckResult] = field(default_factory=list)
 
 
 def run_demo(ws: Workspace, *, config: DemoConfig | None = None) -> DemoSummary:
@@ -81,6 +91,7 @@ def run_demo(ws: Workspace, *, config: DemoConfig | None = None) -> DemoSummary:
         name=DEMO_NAME,
     )
     summary = DemoSummary(dataset, ids={"dataset": dataset.dataset_id})
+    trained = _scene_clip(ws, config, summary)
     base = resolve_set(ws, "base")
     perturbed = perturb_sets(ws, source=base, rates=STUDY_RATES, seed=config.seed)
     summary.ids["concepts"] = base
@@ -88,7 +99,7 @@ def run_demo(ws: Workspace, *, config: DemoConfig | None = None) -> DemoSummary:
     embedded = embed(
         ws,
         dataset=dataset.dataset_id,
-        clip=config.clip,
+        clip=trained.spec,
         concepts=[base, *(p.id for p in perturbed)],
         name=DEMO_NAME,
     )
@@ -115,3 +126,41 @@ def run_demo(ws: Workspace, *, config: DemoConfig | None = None) -> DemoSummary:
     summary.report = build_report(ws, runs=runs, split=split)
     summary.query_result = format_result(run_query(ws, DEMO_QUERY), "table")
     return summary
+
+
+def _scene_clip(ws: Workspace, config: DemoConfig, summary: DemoSummary) -> ClipTrainResult:
+    """Train the demo's CLIP on a varied scenes dataset and check it before and after training."""
+    steps = max(1, round(config.scene_seconds * PrepareConfig.fps))
+    scenes = prepare(
+        ws,
+        source=SourceSpec(
+            kind="synthetic",
+            segments=config.scene_segments,
+            seed=config.seed + 1,
+            seconds=config.scene_seconds,
+            workers=config.workers,
+        ),
+        config=PrepareConfig(
+            segment_steps=steps,
+            min_steps=max(1, steps // 2),
+            max_no_lead_share=1.0,
+            split_fractions=SCENE_SPLITS,
+        ),
+        workers=config.workers,
+        name=SCENES_NAME,
+    )
+    trained = train_clip(
+        ws,
+        dataset=scenes.dataset_id,
+        init=config.clip,
+        config=TrainConfig(epochs=config.clip_epochs, seed=config.seed),
+        name=DEMO_NAME,
+    )
+    summary.ids["scenes dataset"] = scenes.dataset_id
+    summary.ids["clip"] = trained.clip_id
+    split = "test" if scenes.frames.get("test") else "train"
+    summary.clip_checks = [
+        check_clip(ws, clip=spec, dataset=scenes.dataset_id, split=split)
+        for spec in (config.clip, trained.spec)
+    ]
+    return trained

@@ -19,6 +19,7 @@ from pipeline.clip_check import (
     CheckResult,
     auroc,
     check_clip,
+    example_concepts,
     score_attributes,
     store_results,
 )
@@ -79,6 +80,17 @@ def test_score_attributes_uses_the_statements_naming_each_value():
     assert math.isnan(rows["weather=clear"].auroc)  # no statement names it
     assert math.isnan(rows["time_of_day=day"].auroc)  # every frame is day: one class
     assert not rows["road_works=false"].headline and rows["road_works=true"].headline
+
+
+def test_example_concepts_are_the_top_statements_of_the_first_frame_with_the_value():
+    statements = ["in thick fog", "in the rain", "at night"]
+    text = np.eye(3)
+    scenes = [_scene("rain"), _scene("fog"), _scene("fog")]
+    image = np.array([[0, 1, 0.5], [0.9, 0, 0.4], [0, 0, 1.0]])
+    examples = example_concepts(image, text, statements, scenes, k=2)
+    assert examples["weather=fog"] == ["in thick fog", "at night"]  # frame 1, not frame 2
+    assert examples["weather=rain"] == ["in the rain", "at night"]
+    assert "weather=clear" not in examples and "curve=straight" not in examples
 
 
 def test_headline_mean_is_over_attributes():
@@ -175,3 +187,4 @@ def test_cli_check_prints_the_table_and_the_mean(small_run):
     assert "weather" in result.output and "mean AUROC:" in result.output
     assert "clip_untrained" not in result.output
     assert "clip_check.parquet" in result.output
+    assert "top concepts of a time_of_day=" in result.output

@@ -7,14 +7,17 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.workspace import Workspace
 
+SMALL_CLIP = ["--scene-segments", "12", "--clip-epochs", "1"]
+
 
 def test_demo_runs_every_stage_and_prints_both_tables(tmp_path):
     out = CliRunner().invoke(
-        app, ["-w", str(tmp_path), "demo", "--segments", "6", "--seconds", "6"]
+        app,
+        ["-w", str(tmp_path), "demo", "--segments", "6", "--seconds", "6", *SMALL_CLIP],
     )
     assert out.exit_code == 0, out.output
     ws = Workspace(tmp_path)
-    for kind in ("dataset", "concepts", "embeddings", "run"):
+    for kind in ("dataset", "clip", "concepts", "embeddings", "run"):
         assert ws.manifests(kind), kind
     runs = {
         m.id: json.loads((ws.path("run", m.id) / "config.json").read_text())
@@ -24,6 +27,11 @@ def test_demo_runs_every_stage_and_prints_both_tables(tmp_path):
     assert "| DCG |" in out.stdout and "| DRIVE |" in out.stdout
     for row in ("| A |", "| A+Ci+Si |", "| A+Co+So |", "| all |"):
         assert row in out.stdout
-    assert "clip_untrained: true" in out.stdout
+    checks = [line for line in out.stdout.splitlines() if line.startswith("clip check ")]
+    assert len(checks) == 2 and "mean AUROC" in checks[1], out.stdout
+    assert "(clip_untrained: true)" in checks[0] and "clip_untrained" not in checks[1]
+    caches = ws.manifests("embeddings")  # image and text caches: all made with the trained CLIP
+    assert caches and all(m.extra["clip_untrained"] is False for m in caches)
+    assert (tmp_path / "results" / "clip_check.parquet").is_file()
     assert "p1" in out.stdout.split("pipeline query")[1]
     assert (tmp_path / "results" / "report" / "report.md").is_file()

@@ -72,6 +72,10 @@ def _print_check(result: CheckResult) -> None:
     summary = ", ".join(f"{a} {_fmt(v)}" for a, v in result.per_attribute().items())
     out_console.print(f"per attribute: {summary}", highlight=False)
     out_console.print(f"mean AUROC: {_fmt(result.mean)}", highlight=False)
+    for key, statements in result.examples.items():
+        out_console.print(
+            f"top concepts of a {key} frame: {'; '.join(statements)}", highlight=False
+        )
     out_console.print(f"stored in: {result.results_path}", highlight=False)
 
 

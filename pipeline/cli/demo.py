@@ -6,9 +6,24 @@ import typer
 
 from pipeline.cli import app
 from pipeline.cli.common import handles_errors, out_console, workspace_of
+from pipeline.clip_check import CheckResult
 from pipeline.demo import DemoConfig, run_demo
 
 DEFAULTS = DemoConfig()
+FOCUS_EXAMPLE = "weather=fog"
+
+
+def _print_check(check: CheckResult) -> None:
+    per = ", ".join(f"{a} {v:.2f}" for a, v in check.per_attribute().items())
+    untrained = " (clip_untrained: true)" if check.clip_untrained else ""
+    out_console.print(
+        f"clip check {check.clip}{untrained} on {check.split} ({check.frames} frames): "
+        f"mean AUROC {check.mean:.3f} ({per})",
+        highlight=False,
+    )
+    if FOCUS_EXAMPLE in check.examples:
+        top = "; ".join(check.examples[FOCUS_EXAMPLE])
+        out_console.print(f"  top concepts of a {FOCUS_EXAMPLE} frame: {top}", highlight=False)
 
 
 @app.command("demo")
@@ -19,13 +34,26 @@ def demo_command(
     seconds: float = typer.Option(DEFAULTS.seconds, help="Length of each segment in seconds."),
     seed: int = typer.Option(DEFAULTS.seed, help="Generator and perturbation seed."),
     workers: int = typer.Option(DEFAULTS.workers, help="Worker processes."),
+    scene_segments: int = typer.Option(
+        DEFAULTS.scene_segments, help="Short segments of the CLIP training dataset."
+    ),
+    clip_epochs: int = typer.Option(DEFAULTS.clip_epochs, help="Epochs of CLIP training."),
 ) -> None:
     """Run every stage end to end on synthetic data and print the result tables."""
-    config = DemoConfig(segments=segments, seconds=seconds, seed=seed, workers=workers)
+    config = DemoConfig(
+        segments=segments,
+        seconds=seconds,
+        seed=seed,
+        workers=workers,
+        scene_segments=scene_segments,
+        clip_epochs=clip_epochs,
+    )
     summary = run_demo(workspace_of(ctx), config=config)
     for kind, artefact in summary.ids.items():
         out_console.print(f"{kind}: {artefact}", highlight=False)
     out_console.print(f"dataset folder: {summary.dataset.path}", highlight=False)
+    for check in summary.clip_checks:
+        _print_check(check)
     if summary.clip_untrained:
         out_console.print(
             "clip_untrained: true (concept scores of an untrained CLIP mean nothing)",
