@@ -203,7 +203,7 @@ class FrameDataset:
                 "valid": False,
             }
         clean = self.preprocess.resize_uint8(chw)
-        return {"clean": clean.contiguous(), "noisy": self.noisy(chw, i), "valid": True}
+        return {"clean": clean, "noisy": self.noisy(chw, i), "valid": True}
 
     def noisy(self, chw: torch.Tensor, i: int) -> torch.Tensor:
         """The frame with each sigma's seeded Gaussian noise, clamped, at the model's size."""
