@@ -29,7 +29,7 @@ from pipeline.workspace import file_sha256
 
 log = logging.getLogger(__name__)
 
-CAPTION_VERSION = 3
+CAPTION_VERSION = 4
 KEEP_PHRASE = 0.8
 KEY_COLUMNS = ("segment_id", "frame_index")
 CAPTION_COLUMN = "caption"
@@ -38,6 +38,8 @@ SCENE_SOURCE = "scene"
 FILE_SOURCE = "file"
 TEMPLATE = "a photo of"
 SUBJECTS = ("a highway", "a motorway", "the road ahead", "a dash-cam view of a highway")
+ALL = "all"  # the caption view naming every attribute
+MIRROR = {"left": "right", "right": "left"}
 
 # Phrasings per attribute value; the keys are the scene struct's values as strings.
 PHRASES: dict[str, dict[str, tuple[str, ...]]] = {
@@ -151,8 +153,22 @@ def scene_value(value: object) -> str | None:
     return str(value)
 
 
-def scene_caption(scene: dict, rng: random.Random) -> str:
-    """One caption of a frame's scene: a subject and its phrases, shuffled, most of them kept."""
+def mirrored(scene: dict) -> dict:
+    """The scene of the horizontally flipped frame: left and right curves swap."""
+    curve = scene.get("curve")
+    return {**scene, "curve": MIRROR.get(curve, curve)}
+
+
+def scene_caption(scene: dict, rng: random.Random, view: str = ALL) -> str:
+    """One caption of a frame's scene: a subject and its phrases, shuffled, most of them kept.
+
+    A view names one attribute: the caption is the subject and that attribute's phrase only
+    (the whole caption where the scene has no value for it).
+    """
+    table = PHRASES.get(view, {})
+    value = scene_value(scene.get(view))
+    if value in table:
+        return " ".join([TEMPLATE, rng.choice(SUBJECTS), rng.choice(table[value])])
     phrases = []
     for attribute, table in PHRASES.items():
         value = scene_value(scene.get(attribute))
@@ -262,16 +278,25 @@ class FrameCaptions:
             [self.keys[i] for i in rows], pick(self.scenes), pick(self.texts), self.seed
         )
 
-    def for_epoch(self, epoch: int | str) -> list[str | None]:
-        """One caption per frame (None where it has none), seeded by (seed, epoch, frame key)."""
+    def for_epoch(
+        self, epoch: int | str, view: str = ALL, mirror: bool = False
+    ) -> list[str | None]:
+        """One caption per frame (None where it has none), seeded by (seed, epoch, view, frame).
+
+        `view` names one scene attribute or ALL; `mirror` captions the flipped frames with the
+        same draws, so a frame and its mirror image get captions that differ only in the curve.
+        """
+        if self.texts is not None and (view != ALL or mirror):
+            raise ValueError("views and mirrored captions need scene attributes")
         captioned = self.has_caption()
         out: list[str | None] = []
         for i, (segment_id, frame_index) in enumerate(self.keys):
-            rng = random.Random(f"{self.seed}|{epoch}|{segment_id}|{frame_index}")
+            rng = random.Random(f"{self.seed}|{epoch}|{view}|{segment_id}|{frame_index}")
             if not captioned[i]:
                 out.append(None)
             elif self.scenes is not None:
-                out.append(scene_caption(self.scenes[i], rng))
+                scene = mirrored(self.scenes[i]) if mirror else self.scenes[i]
+                out.append(scene_caption(scene, rng, view))
             else:
                 out.append(rng.choice(self.texts[i]))
         return out

@@ -21,7 +21,7 @@ import math
 import os
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -30,7 +30,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline import dataset_format as fmt
-from pipeline.captions import SCENE_SOURCE, CaptionSource, FrameCaptions, frame_captions
+from pipeline.captions import (
+    ALL,
+    PHRASES,
+    SCENE_SOURCE,
+    CaptionSource,
+    FrameCaptions,
+    frame_captions,
+)
 from pipeline.clip_models import (
     CLIP_KIND,
     LOCAL_DIR,
@@ -64,7 +71,11 @@ TRAIN_SPLIT = "train"
 VALIDATION_SPLIT = "validation"
 VALIDATION_EPOCH = "validation"
 MAX_LOGIT_SCALE = 100.0
-LR_FROM_SCRATCH = 5e-4
+LR_FROM_SCRATCH = 1e-3
+# One contrastive loss per view, averaged. Global colour (time of day, weather) is learned in
+# an epoch and, trained from the start, keeps the towers from learning the small things
+# (curve, cones, the lead car), so those views join halfway.
+DEFAULT_VIEWS = ("curve", "road_works", "lead_vehicle", "time_of_day@0.5", "weather@0.5")
 LR_PRETRAINED = 1e-5
 ROW_COLUMNS = ["segment_id", "frame_index", "image", "scene"]
 METRICS_SCHEMA = pa.schema(
@@ -82,17 +93,47 @@ METRICS_SCHEMA = pa.schema(
 )
 
 
+def parse_views(views: tuple[str, ...]) -> list[tuple[str, float]]:
+    """(view, share of the epochs before it joins) for each VIEW or VIEW@SHARE."""
+    out = []
+    for text in views:
+        name, _, share = text.partition("@")
+        try:
+            out.append((name, float(share) if share else 0.0))
+        except ValueError:
+            out.append((name, math.nan))
+    return out
+
+
+def view_problems(views: tuple[str, ...]) -> list[str]:
+    """What is wrong with a --views list."""
+    known = (ALL, *PHRASES)
+    parsed = parse_views(views)
+    bad = [
+        f"--views {text}: use one of {', '.join(known)}, each optionally @SHARE in [0, 1)"
+        for text, (name, share) in zip(views, parsed, strict=True)
+        if name not in known or not 0 <= share < 1
+    ]
+    if not parsed:
+        bad.append("--views must name at least one view")
+    elif all(share > 0 for _, share in parsed):
+        bad.append("--views: at least one view must train from the start (no @SHARE)")
+    return bad
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Every training parameter (all of it goes into the artefact id)."""
 
-    epochs: int = 6
+    epochs: int = 8
     batch_size: int = 64
     lr: float | None = None
     weight_decay: float = 0.1
     warmup: float = 0.1
     seed: int = 0
-    frame_stride: int = 2
+    frame_stride: int = 1
+    views: tuple[str, ...] = DEFAULT_VIEWS
+    mirror: bool = True
 
     def problems(self) -> list[str]:
         """What is wrong with these values, as option names a user can fix."""
@@ -111,7 +152,18 @@ class TrainConfig:
             bad.append(f"--seed must be >= 0, got {self.seed}")
         if self.frame_stride < 1:
             bad.append(f"--frame-stride must be >= 1, got {self.frame_stride}")
+        bad.extend(view_problems(self.views))
         return bad
+
+    def views_at(self, epoch: int) -> list[str]:
+        """The caption views whose losses count in this epoch (a VIEW@SHARE joins later)."""
+        return [name for name, share in parse_views(self.views) if epoch >= share * self.epochs]
+
+    def for_captions(self, source: CaptionSource) -> TrainConfig:
+        """The config a caption source can use: a caption file has no views and no mirror."""
+        if source.kind == SCENE_SOURCE:
+            return self
+        return replace(self, views=(ALL,), mirror=False)
 
     def learning_rate(self, source: ClipSource) -> float:
         """The peak learning rate: as given, else one for a random init or for trained weights."""
@@ -235,19 +287,44 @@ def load_frames(
     return TrainFrames(pixels[rows], captions.subset(rows.tolist()))
 
 
-def _batch_pixels(clip: ClipModel, pixels: Any) -> torch.Tensor:
-    return clip.preprocess.normalise(pixels.to(clip.device).float() / 255)
-
-
-def _features(clip: ClipModel, pixels: Any, tokens: Any) -> tuple[Any, Any]:
-    """Normalised image and text features of a batch (bf16 autocast on CUDA)."""
+def _image_features(clip: ClipModel, pixels: Any) -> torch.Tensor:
+    """Normalised image features of uint8 pixels (bf16 autocast on CUDA)."""
     import torch
 
     cuda = clip.device.type == "cuda"
     with torch.autocast(clip.device.type, dtype=torch.bfloat16, enabled=cuda):
-        image = clip.model.encode_image(_batch_pixels(clip, pixels), normalize=True)
-        text = clip.model.encode_text(tokens.to(clip.device), normalize=True)
-    return image.float(), text.float()
+        normalised = clip.preprocess.normalise(pixels.to(clip.device))
+        return clip.model.encode_image(normalised, normalize=True).float()
+
+
+def _text_features(clip: ClipModel, tokens: Any) -> torch.Tensor:
+    """Normalised text features (bf16 autocast on CUDA), fast for short captions.
+
+    open_clip's CLIP text path always runs all context positions; its tower is causal and pools
+    at the end token, so for that class the padding after the batch's longest caption is cut
+    off first, which changes nothing but the time. Other classes run as they are.
+    """
+    import torch
+    from open_clip.model import CLIP
+    from open_clip.transformer import text_global_pool
+
+    model = clip.model
+    tokens = tokens.to(clip.device)
+    cuda = clip.device.type == "cuda"
+    with torch.autocast(clip.device.type, dtype=torch.bfloat16, enabled=cuda):
+        if type(model) is not CLIP or model.attn_mask is None or not tokens.any():
+            return model.encode_text(tokens, normalize=True).float()
+        used = int(tokens.any(0).nonzero().max()) + 1
+        tokens = tokens[:, :used]
+        x = model.token_embedding(tokens) + model.positional_embedding[:used]
+        x = model.ln_final(model.transformer(x, attn_mask=model.attn_mask[:used, :used]))
+        x = text_global_pool(x, tokens, model.text_pool_type, getattr(model, "text_eos_id", None))
+        projection = model.text_projection
+        if isinstance(projection, torch.nn.Linear):
+            x = projection(x)
+        elif projection is not None:
+            x = x @ projection
+        return torch.nn.functional.normalize(x.float(), dim=-1)
 
 
 def evaluate(clip: ClipModel, frames: TrainFrames, batch_size: int) -> dict[str, float]:
@@ -270,7 +347,8 @@ def evaluate(clip: ClipModel, frames: TrainFrames, batch_size: int) -> dict[str,
             stop = min(start + batch_size, len(frames))
             if stop - start < 2:
                 continue
-            image, text = _features(clip, frames.pixels[start:stop], tokens[start:stop])
+            image = _image_features(clip, frames.pixels[start:stop])
+            text = _text_features(clip, tokens[start:stop])
             losses += float(loss_fn(image, text, scale)) * (stop - start)
             similarity = image @ text.T
             chunk = texts[start:stop]
@@ -284,6 +362,26 @@ def evaluate(clip: ClipModel, frames: TrainFrames, batch_size: int) -> dict[str,
         "val_image_to_text": i2t / counted,
         "val_text_to_image": t2i / counted,
     }
+
+
+def _epoch_tokens(
+    clip: ClipModel, captions: FrameCaptions, epoch: int, config: TrainConfig
+) -> list[Any]:
+    """Per view of this epoch: the tokens of every frame's caption (and of its mirror image)."""
+    out = []
+    for view in config.views_at(epoch):
+        tokens = [clip.tokenizer(captions.for_epoch(epoch, view))]
+        if config.mirror:
+            tokens.append(clip.tokenizer(captions.for_epoch(epoch, view, mirror=True)))
+        out.append(tuple(tokens))
+    return out
+
+
+def _step_tokens(tokens: tuple, rows: Any) -> Any:
+    """A step's caption tokens: the rows' own, then those of their mirror images (if any)."""
+    import torch
+
+    return torch.cat([t[rows] for t in tokens])
 
 
 def _save_state(path: Path, state: dict) -> None:
@@ -310,7 +408,8 @@ def fit(
     batch = min(config.batch_size, len(train))
     if batch < 2:
         raise InputDataError(f"the training split has {len(train)} usable frame(s); need >= 2")
-    steps_per_epoch = len(train) // batch
+    per_step = batch // 2 if config.mirror else batch
+    steps_per_epoch = len(train) // per_step
     total = steps_per_epoch * config.epochs
     lr = config.learning_rate(clip.source)
     optimizer = torch.optim.AdamW(
@@ -332,15 +431,22 @@ def fit(
     for epoch in range(len(metrics), config.epochs):
         started = time.perf_counter()
         model.train()
-        tokens = clip.tokenizer(train.captions.for_epoch(epoch))
+        views = _epoch_tokens(clip, train.captions, epoch, config)
         generator = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
         order = torch.randperm(len(train), generator=generator)
         running = 0.0
         with progress_bar(f"clip epoch {epoch + 1}/{config.epochs}", steps_per_epoch) as bar:
             for step in range(steps_per_epoch):
-                rows = order[step * batch : (step + 1) * batch]
-                image, text = _features(clip, train.pixels[rows], tokens[rows])
-                loss = loss_fn(image, text, model.logit_scale.exp())
+                rows = order[step * per_step : (step + 1) * per_step]
+                pixels = train.pixels[rows]
+                if config.mirror:
+                    pixels = torch.cat([pixels, pixels.flip(-1)])
+                image = _image_features(clip, pixels)
+                scale = model.logit_scale.exp()
+                loss = sum(
+                    loss_fn(image, _text_features(clip, _step_tokens(tokens, rows)), scale)
+                    for tokens in views
+                ) / len(views)
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()
@@ -428,6 +534,7 @@ def train_clip(
     dataset_id = ws.resolve(fmt.KIND, dataset)
     source = resolve_clip(init_spec(init), ws=ws)
     caption_source = CaptionSource.of(captions)
+    config = config.for_captions(caption_source)
     params = _params(source, caption_source, config)
     artefact = artifact_id(KIND, {"dataset": dataset_id}, params, SCHEMA_VERSION)
     if ws.exists(KIND, artefact):

@@ -82,6 +82,28 @@ def test_frame_captions_do_not_depend_on_row_order_and_change_per_epoch():
     ).for_epoch(0)
 
 
+def test_a_view_names_one_attribute_and_a_mirror_differs_only_in_the_curve():
+    keys = [(f"r|s/{i}", i) for i in range(30)]
+    captions = FrameCaptions(keys, scenes=[SCENE] * 30, seed=1)
+    for caption in captions.for_epoch(0, "curve"):
+        subject = next(s for s in SUBJECTS if caption.startswith(f"{TEMPLATE} {s} "))
+        assert caption[len(f"{TEMPLATE} {subject} ") :] in PHRASES["curve"]["left"], caption
+    swap = dict(zip(PHRASES["curve"]["left"], PHRASES["curve"]["right"], strict=True))
+    plain, mirrored = captions.for_epoch(2), captions.for_epoch(2, mirror=True)
+    assert plain != mirrored
+    for left, right in zip(plain, mirrored, strict=True):
+        phrase = next((p for p in swap if p in left), None)
+        assert right == (left.replace(phrase, swap[phrase]) if phrase else left)
+    straight = FrameCaptions(keys[:1], scenes=[{**SCENE, "curve": "straight"}])
+    assert straight.for_epoch(0, "curve", mirror=True) == straight.for_epoch(0, "curve")
+    no_lead = FrameCaptions(keys[:1], scenes=[{**SCENE, "lead_vehicle": None}])
+    (whole,) = no_lead.for_epoch(0, "lead_vehicle")  # no value for the view: the whole caption
+    named = {a for a, table in PHRASES.items() for ps in table.values() for p in ps if p in whole}
+    assert len(named) >= 2 and "lead_vehicle" not in named, whole
+    with pytest.raises(ValueError, match="scene attributes"):
+        FrameCaptions(keys[:1], texts=[["a photo"]]).for_epoch(0, "curve")
+
+
 def test_frames_without_scene_have_no_caption():
     captions = FrameCaptions([("a", 0), ("a", 1)], scenes=[None, SCENE])
     assert captions.has_caption() == [False, True]

@@ -11,6 +11,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from pipeline import clip_train
@@ -196,14 +197,14 @@ def test_interrupted_training_resumes_to_the_same_weights(
     epochs_run = []
     real_for_epoch = clip_train.FrameCaptions.for_epoch
 
-    def record(self, epoch):
+    def record(self, epoch, *args, **kwargs):
         epochs_run.append(epoch)
-        return real_for_epoch(self, epoch)
+        return real_for_epoch(self, epoch, *args, **kwargs)
 
     monkeypatch.setattr(clip_train.FrameCaptions, "for_epoch", record)
     resumed = train_clip(resumed_ws, dataset=dataset_id, config=FAST, device="cpu")
     assert resumed.clip_id == straight.clip_id
-    assert [e for e in epochs_run if isinstance(e, int)] == list(range(1, FAST.epochs))
+    assert sorted({e for e in epochs_run if isinstance(e, int)}) == list(range(1, FAST.epochs))
     assert [m["epoch"] for m in resumed.metrics] == list(range(1, FAST.epochs + 1))
     weights = [
         ws.manifest("clip", straight.clip_id).extra["weights_sha256"]
@@ -239,8 +240,10 @@ def test_train_from_a_caption_file_on_a_dataset_without_scenes(ws: Workspace, tm
         train_clip(ws, dataset=dataset_id, config=FAST, device="cpu")
     result = train_clip(ws, dataset=dataset_id, captions=captions, config=ONE_EPOCH, device="cpu")
     assert result.frames["train"] == 10
-    extra = ws.manifest("clip", result.clip_id).extra
-    assert extra["captions"]["source"] == "file"
+    manifest = ws.manifest("clip", result.clip_id)
+    assert manifest.extra["captions"]["source"] == "file"
+    train = manifest.parameters["train"]  # a caption file has no scene views and no mirror
+    assert train["views"] == ["all"] and train["mirror"] is False
 
     elsewhere = _write_captions(tmp_path / "other.csv", [("no|such/0", 0, "a photo of a road")])
     with pytest.raises(InputDataError, match="no frame of the train split has a caption"):
@@ -255,11 +258,34 @@ def test_train_from_a_caption_file_on_a_dataset_without_scenes(ws: Workspace, tm
         (TrainConfig(lr=-1.0), "--lr"),
         (TrainConfig(warmup=1.5), "--warmup"),
         (TrainConfig(frame_stride=0), "--frame-stride"),
+        (TrainConfig(views=("nope",)), "--views nope: use one of all, time_of_day"),
+        (TrainConfig(views=("curve", "weather@1.5")), "--views weather@1.5"),
+        (TrainConfig(views=("curve", "weather@x")), "--views weather@x"),
+        (TrainConfig(views=("curve@0.5",)), "at least one view must train from the start"),
+        (TrainConfig(views=()), "at least one view"),
     ],
 )
 def test_bad_options(ws: Workspace, config: TrainConfig, message: str):
     with pytest.raises(UsageError, match=message):
         train_clip(ws, config=config)
+
+
+def test_views_join_after_their_share_of_the_epochs():
+    config = TrainConfig(epochs=4, views=("curve", "weather@0.5", "all@0.75"))
+    assert [config.views_at(epoch) for epoch in range(4)] == [
+        ["curve"],
+        ["curve"],
+        ["curve", "weather"],
+        ["curve", "weather", "all"],
+    ]
+
+
+def test_text_features_ignore_the_cut_padding():
+    clip = load_clip(resolve_clip("tiny"), device="cpu")
+    tokens = clip.tokenizer(["a photo of a highway at night", "a photo of a road"])
+    assert int((tokens != 0).sum(1).max()) < tokens.shape[1] // 2
+    full = clip.model.encode_text(tokens, normalize=True)
+    assert torch.allclose(clip_train._text_features(clip, tokens), full, atol=1e-5)
 
 
 def test_bad_dataset_and_init(ws: Workspace, tmp_path: Path):

@@ -91,13 +91,21 @@ def train_command(
     epochs: int = typer.Option(DEFAULTS.epochs, help="Passes over the training frames."),
     batch_size: int = typer.Option(DEFAULTS.batch_size, help="Pairs per contrastive batch."),
     lr: float | None = typer.Option(
-        None, help="Peak learning rate [5e-4 from a random init, 1e-5 from trained weights]."
+        None, help="Peak learning rate [1e-3 from a random init, 1e-5 from trained weights]."
     ),
     weight_decay: float = typer.Option(DEFAULTS.weight_decay, help="AdamW weight decay."),
     warmup: float = typer.Option(DEFAULTS.warmup, help="Share of the steps spent warming up."),
     seed: int = typer.Option(DEFAULTS.seed, help="Seed of captions and batch order."),
     frame_stride: int = typer.Option(
         DEFAULTS.frame_stride, help="Train on every Nth frame of a segment."
+    ),
+    views: str = typer.Option(
+        ",".join(DEFAULTS.views),
+        help="Caption views, one loss each: all or an attribute; VIEW@SHARE joins after that "
+        "share of the epochs (scene captions only).",
+    ),
+    mirror: bool = typer.Option(
+        DEFAULTS.mirror, help="Train on each frame and its mirror image (curve swapped)."
     ),
     device: str = typer.Option("auto", help="auto | cpu | cuda."),
     name: str | None = typer.Option(None, help="Alias for the trained CLIP."),
@@ -116,6 +124,8 @@ def train_command(
             warmup=warmup,
             seed=seed,
             frame_stride=frame_stride,
+            views=tuple(v.strip() for v in views.split(",") if v.strip()),
+            mirror=mirror,
         ),
         device=device,
         name=name,
