@@ -33,7 +33,7 @@ log = logging.getLogger(__name__)
 
 DEMO_NAME = "demo"
 SCENES_NAME = "demo-scenes"
-SCENE_SPLITS = (0.7, 0.1, 0.2)
+SCENE_SPLITS = (0.75, 0.05, 0.2)
 STUDY_RATES = (0.05, 0.1, 0.15)
 ABLATION = {"A": (), "A+Ci+Si": ("ci", "si"), "A+Co+So": ("co", "so")}
 DEMO_QUERY = (
@@ -54,7 +54,7 @@ class DemoConfig:
     seed: int = 0
     workers: int = 2
     clip: str = "tiny"
-    scene_segments: int = 120
+    scene_segments: int = 200
     scene_seconds: float = 4.0
     clip_epochs: int = TrainConfig.epochs
 

@@ -40,7 +40,7 @@ def scene_frame(scene: dict, rng: np.random.Generator) -> bytes:
         frame = (0.4 * frame + 0.6 * 180).astype(np.uint8)
     if scene["weather"] == "rain":
         frame[::8] = 255
-    x = 80 if scene["curve"] == "left" else 140
+    x = 50 if scene["curve"] == "left" else 154  # mirror images of each other
     cv2.rectangle(frame, (x, 130), (x + 20, 150), (30, 30, 200), -1)
     noise = rng.integers(0, 12, frame.shape, dtype=np.uint8)
     ok, jpeg = cv2.imencode(".jpg", cv2.add(frame, noise))
