@@ -271,6 +271,15 @@ class FrameCaptions:
             ]
         return [bool(t) for t in self.texts]
 
+    def varies(self, view: str) -> bool:
+        """Whether a view's captions can tell frames apart: ALL, or an attribute with 2+ values."""
+        if view == ALL:
+            return True
+        if self.scenes is None:
+            return False
+        values = {scene_value(s.get(view)) for s in self.scenes if s is not None}
+        return len(values - {None}) >= 2
+
     def subset(self, rows: Sequence[int]) -> FrameCaptions:
         """The captions of the chosen rows only, in that order."""
         pick = lambda items: None if items is None else [items[i] for i in rows]  # noqa: E731

@@ -159,6 +159,22 @@ class TrainConfig:
         """The caption views whose losses count in this epoch (a VIEW@SHARE joins later)."""
         return [name for name, share in parse_views(self.views) if epoch >= share * self.epochs]
 
+    def for_frames(self, captions: FrameCaptions) -> TrainConfig:
+        """Without the views whose attribute has one value in these frames (their loss is noise).
+
+        Where no view is left to train from the start, the whole caption (ALL) takes its place.
+        """
+        kept = tuple(
+            text
+            for text, (name, _) in zip(self.views, parse_views(self.views), strict=True)
+            if captions.varies(name)
+        )
+        if not kept or all(share > 0 for _, share in parse_views(kept)):
+            kept = (ALL, *kept)
+        if kept != self.views:
+            log.info("caption views %s (the others name one value only)", ",".join(kept))
+        return replace(self, views=kept)
+
     def for_captions(self, source: CaptionSource) -> TrainConfig:
         """The config a caption source can use: a caption file has no views and no mirror."""
         if source.kind == SCENE_SOURCE:
@@ -550,7 +566,8 @@ def train_clip(
     ) as (staging, manifest):
         clip = load_clip(source, device=device, ws=ws)
         train, validation = _training_frames(directory, clip, caption_source, config)
-        metrics = fit(clip, train, validation, config, staging / RESUME_DIR / RESUME_FILE)
+        used = config.for_frames(train.captions)
+        metrics = fit(clip, train, validation, used, staging / RESUME_DIR / RESUME_FILE)
         shutil.rmtree(staging / RESUME_DIR, ignore_errors=True)
         save_clip_dir(clip, staging)
         pq.write_table(pa.Table.from_pylist(metrics, schema=METRICS_SCHEMA), staging / METRICS_FILE)
@@ -562,6 +579,7 @@ def train_clip(
             "weights_sha256": file_sha256(staging / WEIGHT_FILES[0]),
             "dataset": dataset_id,
             "captions": caption_source.identity(),
+            "views": list(used.views),
             "frames": {
                 TRAIN_SPLIT: len(train),
                 **({VALIDATION_SPLIT: len(validation)} if validation is not None else {}),

@@ -155,15 +155,15 @@ def test_bad_input(tmp_path: Path, caplog: pytest.LogCaptureFixture):
 
 
 # A small run: frames whose look follows time of day, weather and curve (tests/test_clip_train.py),
-# 9 segments per split; the test split's frames are unseen (other noise, other segments).
-SMALL_TRAIN = TrainConfig(epochs=8, batch_size=16, frame_stride=1)
-MARGIN = 0.1  # measured: untrained 0.49, trained 0.67 (time of day 0.75, weather 0.76)
+# 24 segments per split; the test split's frames are unseen (other noise, other segments).
+SMALL_TRAIN = TrainConfig(epochs=12, batch_size=32)
+MARGIN = 0.15  # measured: untrained 0.49, trained 0.68 (curve 1.0, time of day 0.55)
 
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory: pytest.TempPathFactory):
     ws = Workspace(tmp_path_factory.mktemp("clip-check"))
-    dataset = make_scene_dataset(ws, frames_per_segment=8, segments_per_split=9)
+    dataset = make_scene_dataset(ws, frames_per_segment=8, segments_per_split=24)
     trained = train_clip(ws, dataset=dataset, config=SMALL_TRAIN, device="cpu")
     return ws, dataset, trained
 
@@ -175,8 +175,12 @@ def test_trained_clip_is_clearly_better_than_untrained(small_run):
     assert before.clip_untrained and not after.clip_untrained
     assert abs(before.mean - 0.5) < 0.15
     assert after.mean >= before.mean + MARGIN, (before.per_attribute(), after.per_attribute())
+    assert after.per_attribute()["curve"] >= 0.9  # the mirrored pairs teach left from right
     stored = pq.read_table(table_path(ws, "clip_check")).to_pylist()
     assert {r["clip"] for r in stored} == {"tiny", trained.spec}
+    # Lead and road works have one value in these frames: their views were left out.
+    views = ws.manifest("clip", trained.clip_id).extra["views"]
+    assert views == ["curve", "time_of_day@0.5", "weather@0.5"]
 
 
 def test_cli_check_prints_the_table_and_the_mean(small_run):

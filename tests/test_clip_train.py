@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 
 from pipeline import clip_train
 from pipeline import dataset_format as fmt
+from pipeline.captions import FrameCaptions
 from pipeline.cli import app
 from pipeline.clip_models import load_clip, resolve_clip
 from pipeline.clip_train import TrainConfig, train_clip, warmup_cosine
@@ -33,15 +34,16 @@ BRIGHTNESS = {"day": 220, "dusk": 130, "night": 30}
 
 
 def scene_frame(scene: dict, rng: np.random.Generator) -> bytes:
-    """A 224x224 JPEG whose look follows the scene: brightness by time, grey wash by fog."""
+    """A 224x224 JPEG whose look follows the scene: brightness by time, grey wash by fog, a red
+    block on the side the road curves to."""
     frame = np.full((224, 224, 3), BRIGHTNESS[scene["time_of_day"]], np.uint8)
     frame[112:] //= 2
     if scene["weather"] == "fog":
         frame = (0.4 * frame + 0.6 * 180).astype(np.uint8)
     if scene["weather"] == "rain":
         frame[::8] = 255
-    x = 50 if scene["curve"] == "left" else 154  # mirror images of each other
-    cv2.rectangle(frame, (x, 130), (x + 20, 150), (30, 30, 200), -1)
+    x = 20 if scene["curve"] == "left" else 144  # a left frame mirrored is a right frame
+    cv2.rectangle(frame, (x, 120), (x + 60, 200), (30, 30, 200), -1)
     noise = rng.integers(0, 12, frame.shape, dtype=np.uint8)
     ok, jpeg = cv2.imencode(".jpg", cv2.add(frame, noise))
     assert ok
@@ -278,6 +280,15 @@ def test_views_join_after_their_share_of_the_epochs():
         ["curve", "weather"],
         ["curve", "weather", "all"],
     ]
+
+
+def test_views_of_attributes_with_one_value_are_left_out():
+    scenes = [{"curve": c, "weather": "fog", "road_works": False} for c in ("left", "right")]
+    captions = FrameCaptions([("r|s/0", 0), ("r|s/0", 1)], scenes=scenes)
+    config = TrainConfig(views=("curve", "road_works", "weather@0.5"))
+    assert config.for_frames(captions).views == ("curve",)
+    late_only = TrainConfig(views=("road_works", "curve@0.5"))
+    assert late_only.for_frames(captions).views == ("all", "curve@0.5")
 
 
 def test_text_features_ignore_the_cut_padding():
