@@ -5,6 +5,8 @@ it (concept_sets/scene_terms.py) score every frame of a split by their mean cosi
 with the frame's image embedding; the AUROC of that score separating the frames that have the
 value from those that do not says how well the concept bottleneck can see it (0.5 is chance).
 A value without positive or negative frames in the split, or without statements, gets no AUROC.
+Each row also says what a reader of the explanations sees: the share of the value's frames with
+a statement naming it among their own top TOP_K concepts.
 Time of day and weather are fixed per route and road works per segment, so each row also records
 how many routes its positive and negative frames come from: with fewer than MIN_ROUTES on a side
 the AUROC says more about those routes than about the attribute (a warning is logged); check on
@@ -76,6 +78,7 @@ class AttributeRow:
     headline: bool
     pos_routes: int = 0
     neg_routes: int = 0
+    top_k_share: float = math.nan
 
 
 @dataclass
@@ -147,6 +150,7 @@ def score_attributes(
 ) -> list[AttributeRow]:
     """The AUROC of every scene attribute value, given L2-normalised embeddings."""
     similarity = image @ text.T
+    top = np.argsort(-similarity, axis=1, kind="stable")[:, :TOP_K]
     route = np.array(routes if routes is not None else [""] * len(scenes))
     naming = statements_naming(statements)
     rows = []
@@ -165,23 +169,32 @@ def score_attributes(
                 headline=value in HEADLINE.get(attribute, ()),
                 pos_routes=len(set(route[has_value])),
                 neg_routes=len(set(route[~has_value])),
+                top_k_share=_top_k_share(top[has_value], indices),
             )
         )
     return rows
 
 
+def _top_k_share(top: np.ndarray, indices: list[int]) -> float:
+    """The share of frames with one of the naming statements among their top-k concepts."""
+    if not len(top) or not indices:
+        return math.nan
+    return float(np.isin(top, indices).any(axis=1).mean())
+
+
 def example_concepts(
     image: np.ndarray, text: np.ndarray, statements: list[str], scenes: list[dict], k: int = TOP_K
 ) -> dict[str, list[str]]:
-    """For each headline value, the k statements scoring highest on the first frame with it.
+    """For each headline value, the k statements with the highest mean score over its frames.
 
-    What a reader of an explanation sees: are the top concepts of a foggy frame about fog?
+    What a reader of the explanations sees: are the top concepts of foggy frames about fog?
     """
+    similarity = image @ text.T
     out = {}
     for key, has_value in _frame_values(scenes).items():
         attribute, value = key.split("=", 1)
         if value in HEADLINE.get(attribute, ()) and has_value.any():
-            scores = text @ image[int(np.argmax(has_value))]
+            scores = similarity[has_value].mean(axis=0)
             out[key] = [statements[i] for i in np.argsort(-scores, kind="stable")[:k]]
     return out
 
@@ -224,6 +237,7 @@ def store_results(ws: Workspace, result: CheckResult) -> Path:
             "pos_routes": r.pos_routes,
             "neg_routes": r.neg_routes,
             "statements": r.statements,
+            "top_k_share": None if math.isnan(r.top_k_share) else r.top_k_share,
             "checked_at": now,
         }
         for r in result.rows

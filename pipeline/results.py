@@ -151,6 +151,7 @@ CLIP_CHECK_SCHEMA = pa.schema(
         pa.field("pos_routes", pa.int64()),
         pa.field("neg_routes", pa.int64()),
         pa.field("statements", pa.int64()),
+        pa.field("top_k_share", pa.float64()),
         pa.field("checked_at", pa.timestamp("ms", tz="UTC")),
     ]
 )
@@ -231,12 +232,16 @@ def check_schema(path: Path, spec: TableSpec) -> None:
     """Refuse a results file written with another schema (it would mix meanings)."""
     schema = pq.read_schema(path)
     version = (schema.metadata or {}).get(VERSION_KEY)
-    if version != str(SCHEMA_VERSION).encode() or not schema.remove_metadata().equals(spec.schema):
-        raise InputDataError(
-            f"{path} was written with another results schema (version "
-            f"{(version or b'?').decode()}, this tool writes {SCHEMA_VERSION}); move it away and "
-            f"run {spec.writer} again"
-        )
+    if version != str(SCHEMA_VERSION).encode():
+        why = f"version {(version or b'?').decode()}, this tool writes {SCHEMA_VERSION}"
+    elif not schema.remove_metadata().equals(spec.schema):
+        why = f"columns {', '.join(schema.names)}; this tool writes {', '.join(spec.schema.names)}"
+    else:
+        return
+    raise InputDataError(
+        f"{path} was written with another results schema ({why}); move it away and run "
+        f"{spec.writer} again"
+    )
 
 
 def _keys(table: pa.Table, columns: Sequence[str]) -> pa.Array:

@@ -80,15 +80,27 @@ def test_score_attributes_uses_the_statements_naming_each_value():
     assert math.isnan(rows["weather=clear"].auroc)  # no statement names it
     assert math.isnan(rows["time_of_day=day"].auroc)  # every frame is day: one class
     assert not rows["road_works=false"].headline and rows["road_works=true"].headline
+    assert math.isnan(rows["weather=clear"].top_k_share)
 
 
-def test_example_concepts_are_the_top_statements_of_the_first_frame_with_the_value():
+def test_top_k_share_counts_frames_with_a_naming_statement_in_their_own_top_k():
+    statements = ["in thick fog", "a truck", "a bus", "a van", "a lorry"]
+    text = np.eye(5)
+    scenes = [_scene("fog"), _scene("fog"), _scene("rain")]
+    image = np.array([[0.5, 0.9, 0.1, 0, 0], [0.1, 0.9, 0.8, 0.7, 0], [1.0, 0, 0, 0, 0]])
+    rows = {
+        f"{r.attribute}={r.value}": r for r in score_attributes(image, text, statements, scenes)
+    }
+    assert rows["weather=fog"].top_k_share == 0.5  # frame 0 ranks fog 2nd, frame 1 ranks it 4th
+
+
+def test_example_concepts_are_the_top_statements_over_the_frames_with_the_value():
     statements = ["in thick fog", "in the rain", "at night"]
     text = np.eye(3)
     scenes = [_scene("rain"), _scene("fog"), _scene("fog")]
-    image = np.array([[0, 1, 0.5], [0.9, 0, 0.4], [0, 0, 1.0]])
+    image = np.array([[0, 1, 0.5], [0.9, 0, 0.4], [0.2, 0, 1.0]])
     examples = example_concepts(image, text, statements, scenes, k=2)
-    assert examples["weather=fog"] == ["in thick fog", "at night"]  # frame 1, not frame 2
+    assert examples["weather=fog"] == ["at night", "in thick fog"]  # means 0.7 and 0.55
     assert examples["weather=rain"] == ["in the rain", "at night"]
     assert "weather=clear" not in examples and "curve=straight" not in examples
 

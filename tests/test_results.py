@@ -139,6 +139,7 @@ def test_tables_carry_the_schema_and_version(tmp_path):
     ws = Workspace(tmp_path)
     write_sample(ws)
     res.replace_rows(ws, "predictions", res.PREDICTIONS_SCHEMA.empty_table())
+    res.replace_rows(ws, "clip_check", res.CLIP_CHECK_SCHEMA.empty_table())
     for name, spec in res.TABLES.items():
         path = res.table_path(ws, name)
         schema = pq.read_schema(path)
@@ -153,6 +154,12 @@ def test_a_file_of_another_schema_is_refused(tmp_path):
     with pytest.raises(InputDataError, match="another results schema"):
         res.replace_rows(ws, "metrics", metric_rows(DCG))
     with pytest.raises(InputDataError, match="another results schema"):
+        res.connect(ws)
+    same_version = pa.schema([("run_id", pa.string())]).with_metadata(
+        {res.VERSION_KEY: str(res.SCHEMA_VERSION).encode()}
+    )
+    pq.write_table(pa.table({"run_id": ["x"]}, schema=same_version), res.table_path(ws, "metrics"))
+    with pytest.raises(InputDataError, match="columns run_id; this tool writes run_id, split"):
         res.connect(ws)
 
 

@@ -10,7 +10,7 @@ from rich.table import Table
 
 from pipeline.cli import app
 from pipeline.cli.common import handles_errors, out_console, workspace_of
-from pipeline.clip_check import CheckResult, check_clip
+from pipeline.clip_check import TOP_K, CheckResult, check_clip
 from pipeline.clip_models import TINY
 from pipeline.clip_train import ClipTrainResult, TrainConfig, train_clip
 
@@ -24,6 +24,10 @@ DEFAULTS = TrainConfig()
 
 def _fmt(value: float) -> str:
     return "n/a" if value is None or math.isnan(value) else f"{value:.3f}"
+
+
+def _share(value: float) -> str:
+    return "n/a" if math.isnan(value) else f"{value:.0%}"
 
 
 def _print_train(result: ClipTrainResult) -> None:
@@ -55,7 +59,15 @@ def _print_check(result: CheckResult) -> None:
         highlight=False,
     )
     table = Table(
-        "attribute", "value", "AUROC", "n_pos", "n_neg", "routes +/-", "statements", "headline"
+        "attribute",
+        "value",
+        "AUROC",
+        "n_pos",
+        "n_neg",
+        "routes +/-",
+        "statements",
+        f"in top {TOP_K}",
+        "headline",
     )
     for row in result.rows:
         table.add_row(
@@ -66,6 +78,7 @@ def _print_check(result: CheckResult) -> None:
             str(row.n_neg),
             f"{row.pos_routes}/{row.neg_routes}",
             str(row.statements),
+            _share(row.top_k_share),
             "yes" if row.headline else "",
         )
     out_console.print(table)
@@ -73,9 +86,7 @@ def _print_check(result: CheckResult) -> None:
     out_console.print(f"per attribute: {summary}", highlight=False)
     out_console.print(f"mean AUROC: {_fmt(result.mean)}", highlight=False)
     for key, statements in result.examples.items():
-        out_console.print(
-            f"top concepts of a {key} frame: {'; '.join(statements)}", highlight=False
-        )
+        out_console.print(f"top concepts of {key} frames: {'; '.join(statements)}", highlight=False)
     out_console.print(f"stored in: {result.results_path}", highlight=False)
 
 

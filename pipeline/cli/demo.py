@@ -6,7 +6,7 @@ import typer
 
 from pipeline.cli import app
 from pipeline.cli.common import handles_errors, out_console, workspace_of
-from pipeline.clip_check import CheckResult
+from pipeline.clip_check import TOP_K, CheckResult
 from pipeline.demo import DemoConfig, run_demo
 
 DEFAULTS = DemoConfig()
@@ -23,7 +23,13 @@ def _print_check(check: CheckResult) -> None:
     )
     if FOCUS_EXAMPLE in check.examples:
         top = "; ".join(check.examples[FOCUS_EXAMPLE])
-        out_console.print(f"  top concepts of a {FOCUS_EXAMPLE} frame: {top}", highlight=False)
+        attribute, value = FOCUS_EXAMPLE.split("=")
+        (row,) = [r for r in check.rows if (r.attribute, r.value) == (attribute, value)]
+        out_console.print(
+            f"  top concepts of {FOCUS_EXAMPLE} frames: {top}; {row.top_k_share:.0%} of them "
+            f"have a statement naming {value} in their own top {TOP_K}",
+            highlight=False,
+        )
 
 
 @app.command("demo")
