@@ -203,4 +203,4 @@ def test_cli_check_prints_the_table_and_the_mean(small_run):
     assert "weather" in result.output and "mean AUROC:" in result.output
     assert "clip_untrained" not in result.output
     assert "clip_check.parquet" in result.output
-    assert "top concepts of a time_of_day=" in result.output
+    assert "top concepts of time_of_day=" in result.output

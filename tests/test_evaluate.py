@@ -204,10 +204,11 @@ def test_metrics_agree_with_stored_predictions(etoy):
 
 
 def test_reevaluation_replaces_the_runs_rows(etoy):
+    written = [n for n in res.TABLES if n != "clip_check"]  # clip check writes that one
     evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
-    counts = {n: pq.read_metadata(res.table_path(etoy.ws, n)).num_rows for n in res.TABLES}
+    counts = {n: pq.read_metadata(res.table_path(etoy.ws, n)).num_rows for n in written}
     evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
-    again = {n: pq.read_metadata(res.table_path(etoy.ws, n)).num_rows for n in res.TABLES}
+    again = {n: pq.read_metadata(res.table_path(etoy.ws, n)).num_rows for n in written}
     assert again == counts and counts["runs"] == 1
 
 
