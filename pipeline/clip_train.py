@@ -125,7 +125,7 @@ def view_problems(views: tuple[str, ...]) -> list[str]:
 class TrainConfig:
     """Every training parameter (all of it goes into the artefact id)."""
 
-    epochs: int = 8
+    epochs: int = 12
     batch_size: int = 64
     lr: float | None = None
     weight_decay: float = 0.1
