@@ -3,7 +3,7 @@
 Trains the tiny CLIP with the default recipe on one synthetic dataset of short segments and
 checks it on another, generated with another seed (other routes, looks and traffic), so every
 check frame is unseen. Prints both checks. The target: a trained mean AUROC >= 0.8, where the
-untrained CLIP is near 0.5. Takes about 15 minutes on 2 CPU cores; a rerun with the same
+untrained CLIP is near 0.5. Takes about 20 minutes on 2 CPU cores; a rerun with the same
 --workspace reuses what the first one made.
 
     .venv/bin/python bench/clip_quality.py [--train-segments 200] [--test-segments 80]
