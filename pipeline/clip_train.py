@@ -179,6 +179,7 @@ class TrainConfig:
         """The config a caption source can use: a caption file has no views and no mirror."""
         if source.kind == SCENE_SOURCE:
             return self
+        log.info("caption file: training on whole captions (no --views, no --mirror)")
         return replace(self, views=(ALL,), mirror=False)
 
     def learning_rate(self, source: ClipSource) -> float:
