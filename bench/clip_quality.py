@@ -22,24 +22,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pipeline.clip_check import CheckResult, check_clip
 from pipeline.clip_models import TINY
 from pipeline.clip_train import train_clip
-from pipeline.prepare import prepare
-from pipeline.prepare_segment import PrepareConfig
-from pipeline.sources import SourceSpec
+from pipeline.demo import prepare_scenes
 from pipeline.workspace import Workspace
 
 SECONDS = 4.0
 TRAIN_SPLITS = (0.85, 0.15, 0.0)
 TEST_SPLITS = (0.0, 0.0, 1.0)
-
-
-def scenes(ws: Workspace, segments: int, seed: int, splits: tuple[float, float, float]) -> str:
-    """A synthetic dataset of short segments from many routes (lead gaps kept)."""
-    steps = round(SECONDS * PrepareConfig.fps)
-    source = SourceSpec(kind="synthetic", segments=segments, seed=seed, seconds=SECONDS, workers=2)
-    config = PrepareConfig(
-        segment_steps=steps, min_steps=steps // 2, max_no_lead_share=1.0, split_fractions=splits
-    )
-    return prepare(ws, source=source, config=config, workers=2).dataset_id
 
 
 def show(check: CheckResult) -> None:
@@ -55,8 +43,13 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         ws = Workspace(args.workspace or Path(tmp))
-        train = scenes(ws, args.train_segments, 11, TRAIN_SPLITS)
-        test = scenes(ws, args.test_segments, 12, TEST_SPLITS)
+        common = {"seconds": SECONDS, "workers": 2}
+        train = prepare_scenes(
+            ws, segments=args.train_segments, seed=11, splits=TRAIN_SPLITS, **common
+        ).dataset_id
+        test = prepare_scenes(
+            ws, segments=args.test_segments, seed=12, splits=TEST_SPLITS, **common
+        ).dataset_id
         trained = train_clip(ws, dataset=train, init=TINY)
         print(f"trained {trained.spec} on {trained.frames} in {trained.seconds:.0f} s")
         for clip in (TINY, trained.spec):

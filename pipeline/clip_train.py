@@ -72,11 +72,11 @@ VALIDATION_SPLIT = "validation"
 VALIDATION_EPOCH = "validation"
 MAX_LOGIT_SCALE = 100.0
 LR_FROM_SCRATCH = 1e-3
+LR_PRETRAINED = 1e-5
 # One contrastive loss per view, averaged. Global colour (time of day, weather) is learned in
 # an epoch and, trained from the start, keeps the towers from learning the small things
 # (curve, cones, the lead car), so those views join halfway.
 DEFAULT_VIEWS = ("curve", "road_works", "lead_vehicle", "time_of_day@0.5", "weather@0.5")
-LR_PRETRAINED = 1e-5
 ROW_COLUMNS = ["segment_id", "frame_index", "image", "scene"]
 METRICS_SCHEMA = pa.schema(
     [

@@ -128,24 +128,45 @@ def run_demo(ws: Workspace, *, config: DemoConfig | None = None) -> DemoSummary:
     return summary
 
 
-def _scene_clip(ws: Workspace, config: DemoConfig, summary: DemoSummary) -> ClipTrainResult:
-    """Train the demo's CLIP on a varied scenes dataset and check it before and after training."""
-    steps = max(1, round(config.scene_seconds * PrepareConfig.fps))
-    scenes = prepare(
+def prepare_scenes(
+    ws: Workspace,
+    *,
+    segments: int,
+    seed: int,
+    seconds: float,
+    splits: tuple[float, float, float],
+    workers: int,
+    name: str | None = None,
+) -> PrepareResult:
+    """A synthetic dataset of short segments from many routes, frames without a lead kept.
+
+    What CLIP training and `clip check` need: every scene attribute varies over many routes.
+    """
+    steps = max(1, round(seconds * PrepareConfig.fps))
+    return prepare(
         ws,
         source=SourceSpec(
-            kind="synthetic",
-            segments=config.scene_segments,
-            seed=config.seed + 1,
-            seconds=config.scene_seconds,
-            workers=config.workers,
+            kind="synthetic", segments=segments, seed=seed, seconds=seconds, workers=workers
         ),
         config=PrepareConfig(
             segment_steps=steps,
             min_steps=max(1, steps // 2),
             max_no_lead_share=1.0,
-            split_fractions=SCENE_SPLITS,
+            split_fractions=splits,
         ),
+        workers=workers,
+        name=name,
+    )
+
+
+def _scene_clip(ws: Workspace, config: DemoConfig, summary: DemoSummary) -> ClipTrainResult:
+    """Train the demo's CLIP on a varied scenes dataset and check it before and after training."""
+    scenes = prepare_scenes(
+        ws,
+        segments=config.scene_segments,
+        seed=config.seed + 1,
+        seconds=config.scene_seconds,
+        splits=SCENE_SPLITS,
         workers=config.workers,
         name=SCENES_NAME,
     )
