@@ -5,13 +5,19 @@ fp16 memory maps and the index; the baseline encodes preloaded, preprocessed ten
 the wall-time ratio (target <= 1.15 on CPU), frames per second, and CPU seconds of both sides
 (the stage's include its loader workers). Weights are seeded random (no download).
 
-    .venv/bin/python bench/embed.py [--models tiny,ViT-B-32] [--frames 192] [--batch-size 32]
-        [--threads N]
+    .venv/bin/python bench/embed.py [--models tiny,ViT-B-32] [--frames 2048] [--batch-size 32]
+        [--workers 1] [--threads N]
+
+On a CPU the model gets the cores the decoding workers leave (--threads defaults to cores minus
+workers), so that decoding overlaps the model instead of competing with it. The stage has about
+0.15 s of fixed cost per run (worker start, ring allocation, index and manifest), so the ratio
+falls as --frames grows.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import resource
 import sys
 import tempfile
@@ -97,15 +103,14 @@ def bench(spec: str, frames: int, batch_size: int, workers: int, device: str, re
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", default="tiny,ViT-B-32")
-    parser.add_argument("--frames", type=int, default=192)
+    parser.add_argument("--frames", type=int, default=2048)
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: cores - workers)")
     args = parser.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    torch.set_num_threads(args.threads or max(1, (os.cpu_count() or 1) - args.workers))
     for spec in args.models.split(","):
         bench(spec, args.frames, args.batch_size, args.workers, args.device, args.repeats)
 

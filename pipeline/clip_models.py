@@ -149,15 +149,20 @@ class FramePreprocess:
         """Standardise [..., 3, H, W] pixels with the model's mean and std into a new float tensor.
 
         Float pixels are on the [0, 1] scale; uint8 pixels (0..255) are converted on the way.
-        Scalar in-place ops per channel: about 3x faster on a CPU than one broadcast addcmul.
         """
         import torch
 
         to_unit = 1 / 255 if pixels.dtype == torch.uint8 else 1.0
-        out = pixels.to(torch.float32, copy=True)
+        return self.standardise_(pixels.to(torch.float32, copy=True), to_unit)
+
+    def standardise_(self, pixels: torch.Tensor, to_unit: float) -> torch.Tensor:
+        """Standardise float [..., 3, H, W] pixels in place; `to_unit` brings them to [0, 1].
+
+        Scalar in-place ops per channel: about 3x faster on a CPU than one broadcast addcmul.
+        """
         for channel, (mean, std) in enumerate(zip(self.mean, self.std, strict=True)):
-            out[..., channel, :, :].mul_(to_unit / std).sub_(mean / std)
-        return out
+            pixels[..., channel, :, :].mul_(to_unit / std).sub_(mean / std)
+        return pixels
 
     def __call__(self, pixels: torch.Tensor) -> torch.Tensor:
         """The full preprocessing: resize, then normalise."""

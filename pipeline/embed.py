@@ -51,6 +51,7 @@ from pipeline.clip_models import (
     resolve_clip,
 )
 from pipeline.errors import InputDataError, NotFoundError, UsageError
+from pipeline.frame_loader import FrameRing, allocate_ring, frame_batches, ring_slots
 from pipeline.progress import progress_bar
 from pipeline.workspace import LATEST, Workspace, artifact_id
 
@@ -168,10 +169,9 @@ class EmbedResult:
 
 
 class FrameDataset:
-    """DataLoader items for one shard: a decoded frame (uint8 CHW RGB) and its noisy copies.
+    """One shard's frames by row: the decoded frame (uint8 CHW RGB) and its noisy copies.
 
-    Decoding and noise run in the loader's workers; normalisation happens per batch, in the
-    workers' collate for CPU models (see `standardised_batch`), else on the model's device.
+    Batched by `pipeline.frame_loader`, whose workers run this decoding and noise.
     """
 
     def __init__(
@@ -223,20 +223,6 @@ class FrameDataset:
         return torch.stack(out)
 
 
-def standardised_batch(preprocess: FramePreprocess, items: list[dict]) -> dict:
-    """Collate FrameDataset items and normalise their pixels for the model, in the loader.
-
-    Used for CPU models, so that with workers the main process only runs the model.
-    """
-    from torch.utils.data import default_collate
-
-    batch = default_collate(items)
-    batch["clean"] = preprocess.normalise(batch["clean"])
-    if batch["noisy"].shape[1]:
-        batch["noisy"] = preprocess.normalise(batch["noisy"])
-    return batch
-
-
 def _load_shard(path: Path) -> pa.Table:
     try:
         return pq.read_table(path, columns=["segment_id", "frame_index", "image"])
@@ -273,23 +259,26 @@ def _open_arrays(staging: Path, split: str, rows: int, dim: int, sigmas: Sequenc
     return arrays
 
 
-def _encode_batch(clip: ClipModel, batch: dict, sigmas: Sequence[float], standardised: bool):
-    """Embeddings [b, 1 + len(sigmas), d] of a batch; invalid frames stay zero."""
+def _encode_batch(clip: ClipModel, ring: FrameRing, item: dict, sigmas: Sequence[float]):
+    """Embeddings [b, 1 + len(sigmas), d] of a batch in its ring slot; invalid frames stay zero."""
     import torch
 
-    valid = batch["valid"]
+    valid = torch.tensor(item["valid"], dtype=torch.bool)
     every = bool(valid.all())
-    views = [batch["clean"][:, None]] + ([batch["noisy"]] if sigmas else [])  # [b, v, 3, H, W]
-    out = torch.zeros(len(valid), 1 + len(sigmas), clip.source.model_cfg["embed_dim"])
+    count = len(valid)
+    views = [ring.clean[item["slot"], :count, None]]  # [b, v, 3, H, W]
+    if sigmas:
+        views.append(ring.noisy[item["slot"], :count])
+    out = torch.zeros(count, 1 + len(sigmas), clip.source.model_cfg["embed_dim"])
     column = 0
     for view in views:
         pixels = view if every else view[valid]
-        count, width = pixels.shape[:2]
-        if count:
-            pixels = pixels.to(clip.device, non_blocking=True).flatten(0, 1)
-            if not standardised:
-                pixels = clip.preprocess.normalise(pixels)
-            encoded = clip.encode_images(pixels).view(count, width, -1)
+        frames, width = pixels.shape[:2]
+        if frames:
+            pixels = pixels.flatten(0, 1)
+            if not ring.standardised:
+                pixels = clip.preprocess.normalise(pixels.to(clip.device))
+            encoded = clip.encode_images(pixels).view(frames, width, -1)
             out[slice(None) if every else valid, column : column + width] = encoded.cpu()
         column += width
     return out
@@ -301,14 +290,13 @@ def _embed_shard(
     arrays: dict,
     offset: int,
     sigmas: Sequence[float],
-    batch_size: int,
+    ring: FrameRing,
     workers: int,
     advance,
 ) -> dict[int, str]:
     """Embed one shard into rows offset.. of the arrays; returns invalid local rows -> reason."""
     import torch
 
-    standardised = clip.device.type == "cpu"
     table = _load_shard(shard)
     dataset = FrameDataset(
         table.column("image").combine_chunks(),
@@ -317,24 +305,17 @@ def _embed_shard(
         sigmas,
         clip.preprocess,
     )
-    loader = torch.utils.data.DataLoader(
-        dataset,
-        batch_size=batch_size,
-        collate_fn=functools.partial(standardised_batch, clip.preprocess) if standardised else None,
-        num_workers=workers,
-        pin_memory=clip.device.type == "cuda",
-        prefetch_factor=4 if workers else None,
-    )
+    batches = frame_batches(dataset, ring, batch_size=ring.batch_size, workers=workers)
     keys = (None, *sigmas)
     invalid: dict[int, str] = {}
     start = 0
     with torch.inference_mode():
-        for batch in loader:
-            embeddings = _encode_batch(clip, batch, sigmas, standardised).numpy().astype(DTYPE)
+        for item in batches:
+            embeddings = _encode_batch(clip, ring, item, sigmas).numpy().astype(DTYPE)
             stop = start + len(embeddings)
             for view, key in enumerate(keys):
                 arrays[key][offset + start : offset + stop] = embeddings[:, view]
-            for local in np.flatnonzero(~batch["valid"].numpy()):
+            for local in np.flatnonzero(~np.array(item["valid"])):
                 invalid[start + int(local)] = JPEG_UNDECODABLE
             advance(stop - start)
             start = stop
@@ -379,6 +360,13 @@ def _embed_split(
     progress = staging / PROGRESS_DIR
     progress.mkdir(exist_ok=True)
     invalid: dict[int, str] = {}
+    ring = allocate_ring(
+        slots=ring_slots(workers),
+        batch_size=max(1, min(batch_size, rows)),
+        sigmas=len(sigmas),
+        preprocess=clip.preprocess,
+        standardised=clip.device.type == "cpu",
+    )
     started = time.perf_counter()
     with progress_bar(f"embed {split}", rows) as bar:
         offset = 0
@@ -388,9 +376,7 @@ def _embed_split(
                 done = json.loads(marker.read_text())
             else:
                 advance = functools.partial(bar.advance, 0)
-                found = _embed_shard(
-                    clip, shard, arrays, offset, sigmas, batch_size, workers, advance
-                )
+                found = _embed_shard(clip, shard, arrays, offset, sigmas, ring, workers, advance)
                 done = {"rows": size, "invalid": {str(k): v for k, v in found.items()}}
                 marker.write_text(json.dumps(done))
             if done["rows"] != size:

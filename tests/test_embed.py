@@ -166,6 +166,27 @@ def test_noise_and_results_do_not_depend_on_batch_size_or_workers(built, tmp_pat
     assert not torch.equal(frames[0]["noisy"][0], frames[1]["noisy"][0])
 
 
+def test_normalising_on_the_device_matches_normalising_in_the_workers(built, tmp_path, monkeypatch):
+    """GPU models get raw uint8 frames and normalise on the device; CPU models in the workers."""
+    ws, dataset_id, image_id = built
+    other = Workspace(tmp_path)
+    make_dataset(other, frames_per_split=FRAMES, corrupt_jpeg_rows=CORRUPT)
+    rings, allocate = [], embed_module.allocate_ring
+
+    def raw_ring(**kwargs):
+        rings.append(allocate(**{**kwargs, "standardised": False}))
+        return rings[-1]
+
+    monkeypatch.setattr(embed_module, "allocate_ring", raw_ring)
+    again = embed_images(other, dataset_id, load_clip("tiny"), SIGMAS, batch_size=4, workers=1)
+    assert rings and all(r.clean.dtype == torch.uint8 for r in rings)
+    for split in FRAMES:
+        for sigma in (None, *SIGMAS):
+            first = load_image_embeddings(ws, image_id, split, sigma).float()
+            second = load_image_embeddings(other, again, split, sigma).float()
+            assert torch.allclose(first, second, atol=1e-3)
+
+
 def test_interrupted_run_resumes_from_finished_shards(built, tmp_path, monkeypatch):
     ws, dataset_id, image_id = built
     other = Workspace(tmp_path)
