@@ -7,6 +7,7 @@ it stays out of shell history and manifests). Requests ask for temperature 0 and
 from __future__ import annotations
 
 import hashlib
+import http.client
 import json
 import logging
 import os
@@ -47,6 +48,9 @@ class LlmReply:
 def completions_url(url: str) -> str:
     """The chat-completions URL for a base URL (".../v1") or the full endpoint URL."""
     url = url.rstrip("/")
+    scheme, _, rest = url.partition("://")
+    if scheme.lower() not in ("http", "https") or not rest:
+        raise UsageError(f"--llm-url {url!r} is not an http:// or https:// URL")
     return url if url.endswith(ENDPOINT) else f"{url}/{ENDPOINT}"
 
 
@@ -84,6 +88,10 @@ def post_json(url: str, payload: dict, key_env: str) -> dict:
             ) from None
         raise OfflineError(
             f"the LLM endpoint {url} answered HTTP {exc.code} {exc.reason}"
+        ) from None
+    except http.client.HTTPException as exc:
+        raise OfflineError(
+            f"the LLM endpoint {url} sent a broken HTTP answer ({type(exc).__name__}: {exc})"
         ) from None
     except (urllib.error.URLError, OSError) as exc:
         reason = getattr(exc, "reason", exc)

@@ -52,7 +52,7 @@ def llm_server():
             body = state["body"] or json.dumps(answer).encode()
             self.send_response(state["status"])
             self.send_header("Content-Type", "application/json")
-            self.send_header("Content-Length", str(len(body)))
+            self.send_header("Content-Length", str(len(body) + state.get("missing", 0)))
             self.end_headers()
             self.wfile.write(body)
 
@@ -164,6 +164,18 @@ def test_llm_errors_are_one_line_project_errors(ws, llm_server):
     with pytest.raises(UsageError, match="NO_SUCH_KEY_ENV"):
         generate_set(ws, **options)
     assert not ws.kind_dir(KIND).exists() or not ws.manifests(KIND)
+
+
+def test_a_truncated_llm_answer_is_an_offline_error(ws, llm_server):
+    llm_server["missing"] = 100  # Content-Length promises more than the body holds
+    with pytest.raises(OfflineError, match=r"broken HTTP answer.*IncompleteRead"):
+        generate_set(ws, llm_url=llm_server["url"], llm_model="m")
+
+
+@pytest.mark.parametrize("url", ["notaurl", "ftp://host/v1", "http://"])
+def test_an_llm_url_that_is_not_http_is_a_usage_error(ws, url):
+    with pytest.raises(UsageError, match="not an http"):
+        generate_set(ws, llm_url=url, llm_model="m")
 
 
 def test_unreachable_llm_is_an_offline_error(ws):

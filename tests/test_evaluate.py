@@ -273,7 +273,7 @@ def test_deleted_concept_set_is_a_clear_error(etoy):
 def test_missing_pieces_fail_before_work_and_name_the_fix(etoy):
     with pytest.raises(NotFoundError, match=r"no noise sigma 0\.05"):
         evaluate_run(etoy.ws, etoy.dcg, grid=EvalGrid(p1=(0.05,), ks=(K,)))
-    with pytest.raises(NotFoundError, match="pipeline concepts perturb --source"):
+    with pytest.raises(NotFoundError, match="pipeline concepts perturb --from"):
         evaluate_run(etoy.ws, etoy.dcg, grid=EvalGrid(p2=(0.2,), ks=(K,)))
     assert not res.results_dir(etoy.ws).exists()
 

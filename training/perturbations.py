@@ -76,7 +76,7 @@ def perturbed_sets(ws: Workspace, base: str, rates: Sequence[float]) -> dict[flo
         listed = ",".join(f"{r:g}" for r in missing)
         raise NotFoundError(
             f"concept set {base} has no synonym perturbation at rate {listed}; run pipeline "
-            f"concepts perturb --source {base} --rates {listed}, then pipeline embed, or pass "
+            f"concepts perturb --from {base} --rates {listed}, then pipeline embed, or pass "
             "--p2 none"
         )
     return found

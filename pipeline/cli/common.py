@@ -13,6 +13,7 @@ from rich.console import Console
 from pipeline.errors import PipelineError
 from pipeline.workspace import Workspace
 
+OS_ERROR_EXIT = 8
 err_console = Console(stderr=True)
 out_console = Console()
 
@@ -31,16 +32,28 @@ def parse_list(text: str, convert: Callable[[str], Any], option: str) -> list:
         raise typer.BadParameter(msg, param_hint=option) from None
 
 
+def os_error_message(exc: OSError) -> str:
+    """An operating-system error (read-only or full disk, a file where a folder should be)."""
+    where = f": {exc.filename}" if exc.filename else ""
+    return f"{exc.strerror or exc}{where} (check the path, its permissions and the free space)"
+
+
+def _fail(message: str, code: int) -> typer.Exit:
+    logging.getLogger("pipeline").debug("error detail", exc_info=True)
+    err_console.print(f"[red]error:[/red] {message}", highlight=False, soft_wrap=True)
+    return typer.Exit(code)
+
+
 def handles_errors(func: Callable) -> Callable:
-    """Turn project errors into one line on stderr and the error's exit code."""
+    """Turn project and operating-system errors into one line on stderr and an exit code."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return func(*args, **kwargs)
         except PipelineError as exc:
-            logging.getLogger("pipeline").debug("error detail", exc_info=True)
-            err_console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
-            raise typer.Exit(exc.exit_code) from None
+            raise _fail(str(exc), exc.exit_code) from None
+        except OSError as exc:
+            raise _fail(os_error_message(exc), OS_ERROR_EXIT) from None
 
     return wrapper
