@@ -101,6 +101,12 @@ def format_result(result: QueryResult, fmt: str = "table") -> str:
     if fmt not in FORMATS:
         raise UsageError(f"--format must be one of {', '.join(FORMATS)}, not {fmt!r}")
     if fmt == "json":
+        repeated = sorted({c for c in result.columns if result.columns.count(c) > 1})
+        if repeated:
+            raise UsageError(
+                f"--format json needs distinct column names; {', '.join(repeated)} appears more "
+                "than once (rename with AS)"
+            )
         records = [dict(zip(result.columns, map(_plain, row), strict=True)) for row in result.rows]
         return json.dumps(records, indent=2, ensure_ascii=False)
     if fmt == "csv":

@@ -8,6 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from pipeline.cli import app
+from pipeline.errors import UsageError
 from pipeline.query import format_result, run_query
 from pipeline.workspace import Workspace
 from tests.test_results import DCG, DRIVE, metric_rows, write_sample
@@ -102,3 +103,10 @@ def test_unknown_table_and_format(ws):
 def test_json_turns_nan_into_null(ws):
     found = run_query(ws, "select 'nan'::double as x")
     assert json.loads(format_result(found, "json")) == [{"x": None}]
+
+
+def test_json_refuses_repeated_column_names_instead_of_dropping_one(ws):
+    found = run_query(ws, "select 1 as a, 2 as a, 3 as b")
+    with pytest.raises(UsageError, match="a appears more than once"):
+        format_result(found, "json")
+    assert format_result(found, "csv").splitlines() == ["a,a,b", "1,2,3"]
