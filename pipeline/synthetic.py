@@ -43,6 +43,10 @@ log = logging.getLogger(__name__)
 SCHEMA_VERSION = 1
 CHUNK_DIR = "Chunk_1"
 PARTIAL_DIR = ".partial"
+# Upper bounds that keep a typo from planning a run of days: Comma2k19 has about 2,000
+# one-minute segments.
+MAX_SEGMENTS = 20_000
+MAX_SECONDS = 600.0
 
 FRAME_DT = 1.0 / layout.VIDEO_FPS
 FRAME_JITTER_S = 0.002
@@ -506,12 +510,15 @@ def _render_planned(staging: Path, index: int, planned: PlannedSegment) -> int:
 
 
 def _validate(segments: int, seed: int, seconds: float, workers: int) -> None:
-    if not isinstance(segments, int) or segments < 1:
-        raise UsageError(f"--segments must be a whole number >= 1, got {segments!r}")
+    if not isinstance(segments, int) or not 1 <= segments <= MAX_SEGMENTS:
+        raise UsageError(
+            f"--segments must be a whole number in 1..{MAX_SEGMENTS}, not {segments!r}"
+        )
     if not isinstance(seed, int) or seed < 0:
         raise UsageError(f"--seed must be a whole number >= 0, got {seed!r}")
-    if not (isinstance(seconds, (int, float)) and math.isfinite(seconds) and seconds > 0):
-        raise UsageError(f"--seconds must be a number > 0, got {seconds!r}")
+    finite = isinstance(seconds, (int, float)) and math.isfinite(seconds)
+    if not (finite and 0 < seconds <= MAX_SECONDS):
+        raise UsageError(f"--seconds must be a number in (0, {MAX_SECONDS:g}], got {seconds!r}")
     if not isinstance(workers, int) or workers < 1:
         raise UsageError(f"--workers must be a whole number >= 1, got {workers!r}")
 

@@ -455,6 +455,8 @@ def test_same_seed_gives_identical_arrays_in_a_pool_too(tmp_path):
         {"seconds": 0.0},
         {"seconds": -1.0},
         {"seconds": float("nan")},
+        {"seconds": 1e12},
+        {"segments": 1_000_000_000},
         {"workers": 0},
         {"seed": -1},
     ],
