@@ -14,9 +14,22 @@ from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import SegmentDataError
 
 
+def real_array(name: str, array: np.ndarray) -> np.ndarray:
+    """An integer or float array as float64; strings, complex, bool or records are rejected.
+
+    np.asarray(..., float64) would parse numeric strings and drop imaginary parts silently.
+    """
+    array = np.asarray(array)
+    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise SegmentDataError(
+            "non_numeric_array", f"{name} has dtype {array.dtype}, not a real number type"
+        )
+    return array.astype(np.float64, copy=False)
+
+
 def check_clock(name: str, t: np.ndarray) -> np.ndarray:
     """A 1-D, finite, non-decreasing time array, or a SegmentDataError saying which it is not."""
-    t = np.asarray(t, dtype=np.float64)
+    t = real_array(name, t)
     if t.ndim != 1 or t.size == 0:
         raise SegmentDataError("empty_array", f"{name} is empty or not 1-D (shape {t.shape})")
     if not np.isfinite(t).all():
@@ -29,7 +42,7 @@ def check_clock(name: str, t: np.ndarray) -> np.ndarray:
 def check_signal(name: str, t: np.ndarray, value: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A CAN signal as (t, value) 1-D float arrays of equal length, finite throughout."""
     t = check_clock(f"{name}/t", t)
-    value = np.asarray(value, dtype=np.float64)
+    value = real_array(f"{name}/value", value)
     if value.ndim == 2 and value.shape[1] == 1:
         value = value[:, 0]
     if value.ndim != 1 or value.shape[0] != t.shape[0]:
@@ -98,7 +111,7 @@ def select_lead(
     an error, since it would silently read as "no lead anywhere".
     """
     radar_t = check_clock("processed_log/CAN/radar/t", radar_t)
-    value = np.asarray(radar_value, dtype=np.float64)
+    value = real_array("processed_log/CAN/radar/value", radar_value)
     if value.ndim != 2 or value.shape[0] != radar_t.shape[0] or value.shape[1] < 3:
         raise SegmentDataError(
             "shape_mismatch",

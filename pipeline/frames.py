@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zipfile
 from dataclasses import dataclass
 from typing import BinaryIO
 
@@ -52,7 +53,8 @@ def decode_selected(
 
     The last decoded frame is always converted too, so a caller whose stream turns out shorter
     than its frame times can fall back to it. A stream that fails to decode is a
-    SegmentDataError: a truncated or corrupt video never silently yields fewer frames.
+    SegmentDataError: a truncated or corrupt video (or a zip member failing its CRC check)
+    never silently yields fewer frames.
     """
     jpegs: dict[int, bytes] = {}
     decoded = 0
@@ -72,7 +74,7 @@ def decode_selected(
                     keep(frame, decoded)
                 last = frame
                 decoded += 1
-    except (av.FFmpegError, OSError, ValueError, IndexError) as exc:
+    except (av.FFmpegError, OSError, ValueError, IndexError, zipfile.BadZipFile) as exc:
         raise SegmentDataError(
             "corrupt_video", f"HEVC decode failed after {decoded} frames ({exc})"
         ) from None

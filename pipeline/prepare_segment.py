@@ -6,7 +6,8 @@ boot clock, applies the per-segment quality filters and returns rows or a reject
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import pyarrow as pa
@@ -15,6 +16,9 @@ from pipeline import align, dataset_format
 from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import SegmentDataError, SegmentRef, open_segment
 from pipeline.frames import RESIZE_MODES, decode_selected
+
+# Options whose command-line name is not the field name with dashes.
+OPTION_NAMES = {"split_fractions": "--split"}
 
 
 @dataclass(frozen=True)
@@ -42,7 +46,9 @@ class PrepareConfig:
 
     def problems(self) -> list[str]:
         """What is wrong with these values, as option names a user can fix."""
-        bad = []
+        bad = self._non_finite()
+        if bad:  # NaN would slip through the range checks below
+            return bad
         if not 0 < self.fps <= layout.VIDEO_FPS:
             bad.append(f"--fps must be in (0, {layout.VIDEO_FPS:g}], got {self.fps}")
         if self.segment_steps < 1:
@@ -71,6 +77,17 @@ class PrepareConfig:
             bad.append(f"--split must be three shares >= 0 that add up to 1, got {fractions}")
         return bad
 
+    def _non_finite(self) -> list[str]:
+        """A problem for each float option holding NaN or infinity."""
+        bad = []
+        for f in fields(self):
+            value = getattr(self, f.name)
+            values = value if isinstance(value, tuple) else (value,)
+            if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+                option = OPTION_NAMES.get(f.name, "--" + f.name.replace("_", "-"))
+                bad.append(f"{option} must be a finite number, got {value}")
+        return bad
+
 
 @dataclass
 class SegmentOutcome:
@@ -83,10 +100,13 @@ class SegmentOutcome:
     summary: dict = field(default_factory=dict)
 
 
-def _scene_rows(scene: dict | None, source_index: np.ndarray) -> list[dict | None]:
-    """The scene struct of each kept frame: static attributes plus the per-frame ones."""
+def _scene_column(scene: dict | None, source_index: np.ndarray) -> pa.Array:
+    """The scene struct of each kept frame: static attributes plus the per-frame ones.
+
+    A value of the wrong type (a string lane count, say) is an invalid_scene SegmentDataError.
+    """
     if scene is None:
-        return [None] * len(source_index)
+        return pa.nulls(len(source_index), dataset_format.SCENE_TYPE)
     static = scene.get("static", {})
     per_frame = scene.get("per_frame", {})
     names = (*layout.SCENE_VALUES, *layout.SCENE_INT_FIELDS, *layout.SCENE_BOOL_FIELDS)
@@ -97,16 +117,19 @@ def _scene_rows(scene: dict | None, source_index: np.ndarray) -> list[dict | Non
             series = per_frame.get(name)
             row[name] = series[i] if series is not None and i < len(series) else static.get(name)
         rows.append(row)
-    return rows
+    try:
+        return pa.array(rows, type=dataset_format.SCENE_TYPE)
+    except (pa.ArrowException, OverflowError) as exc:
+        raise SegmentDataError("invalid_scene", f"{layout.SCENE_FILE}: {exc}") from None
 
 
 def _filter_reason(config: PrepareConfig, steps: int, summary: dict) -> tuple[str, str]:
     if steps < config.min_steps:
         return "too_few_steps", f"{steps} steps < --min-steps {config.min_steps}"
-    checks = (
+    checks = (  # coverage first: missing CAN data would read as standing still
+        ("can_coverage", "uncovered_share", config.max_uncovered_share),
         ("zero_speed", "zero_speed_share", config.max_zero_speed_share),
         ("no_lead", "no_lead_share", config.max_no_lead_share),
-        ("can_coverage", "uncovered_share", config.max_uncovered_share),
     )
     for reason, key, limit in checks:
         if summary[key] > limit:
@@ -166,8 +189,8 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
         "steps": steps,
         "decoded_frames": decoded.decoded,
         "frame_times": len(frame_times),
-        "zero_speed_share": float(np.mean(np.nan_to_num(speed_mps, nan=0) < config.zero_speed_mps))
-        if steps
+        "zero_speed_share": float(np.mean(speed_mps[speed_ok] < config.zero_speed_mps))
+        if speed_ok.any()
         else 1.0,
         "no_lead_share": float(np.mean(np.isnan(lead.distance_m))) if steps else 1.0,
         "uncovered_share": float(np.mean(~covered)) if steps else 1.0,
@@ -189,7 +212,7 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
         "lead_rel_speed_mps": lead.rel_speed_mps.astype(np.float32),
         "can_covered": covered,
         "split": [""] * steps,
-        "scene": _scene_rows(scene, index),
+        "scene": _scene_column(scene, index),
     }
     arrays = [
         pa.array(rows[f.name], type=f.type, from_pandas=True) for f in dataset_format.FRAME_SCHEMA

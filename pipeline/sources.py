@@ -23,7 +23,7 @@ from pipeline.errors import InputDataError, UsageError
 from pipeline.workspace import Workspace, canonical_json
 
 SOURCES = ("hub", "zip", "dir", "synthetic")
-FINGERPRINT_HEAD_BYTES = 1 << 16
+FINGERPRINT_EDGE_BYTES = 1 << 16
 
 
 @dataclass(frozen=True)
@@ -63,17 +63,30 @@ def zip_fingerprint(path: Path) -> str:
         raise InputDataError(f"{path} is truncated or not a zip archive ({exc})") from None
 
 
+def _file_print(path: Path) -> tuple[int, int, str]:
+    """A file's size, mtime_ns and a hash of its first and last 64 KiB (not the whole file)."""
+    stat = path.stat()
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        digest.update(fh.read(FINGERPRINT_EDGE_BYTES))
+        if stat.st_size > FINGERPRINT_EDGE_BYTES:
+            fh.seek(max(stat.st_size - FINGERPRINT_EDGE_BYTES, FINGERPRINT_EDGE_BYTES))
+            digest.update(fh.read(FINGERPRINT_EDGE_BYTES))
+    return stat.st_size, stat.st_mtime_ns, digest.hexdigest()
+
+
 def dir_fingerprint(refs: list[SegmentRef]) -> str:
-    """Content id of an extracted tree: every file's path and size, and a hash of its head."""
+    """Content id of an extracted tree from every file's path, size, mtime and edges.
+
+    Hashing the first and last 64 KiB keeps it fast on multi-GB trees; the modification time
+    catches in-place edits between the edges (so a copy that does not keep mtimes gets a new
+    id, and is prepared again rather than mistaken for the old content).
+    """
     items = []
     for ref in refs:
         root = Path(ref.container)
         for path in sorted(p for p in root.rglob("*") if p.is_file()):
-            with open(path, "rb") as fh:
-                head = hashlib.sha256(fh.read(FINGERPRINT_HEAD_BYTES)).hexdigest()
-            items.append(
-                (ref.segment_id, path.relative_to(root).as_posix(), path.stat().st_size, head)
-            )
+            items.append((ref.segment_id, path.relative_to(root).as_posix(), *_file_print(path)))
     return _digest(items)
 
 

@@ -98,26 +98,40 @@ def discover_dir_with_duplicates(root: Path) -> tuple[list[SegmentRef], list[Rej
             f"{root} is not a Comma2k19 tree: no segment folders "
             "(<dongle>|<route>/<segment>/ holding video.hevc or global_pose/)"
         )
+    return _one_per_segment(folders)
+
+
+def _location(ref: SegmentRef) -> str:
+    return f"{ref.container}:{ref.prefix}" if ref.prefix else ref.container
+
+
+def _one_per_segment(candidates: dict[str, SegmentRef]) -> tuple[list[SegmentRef], list[Rejection]]:
+    """One ref per segment id (the first by location); later copies are duplicate_segment."""
     found: dict[str, SegmentRef] = {}
     duplicates = []
-    for folder in sorted(folders):
-        ref = folders[folder]
+    for location in sorted(candidates):
+        ref = candidates[location]
         if ref.segment_id in found:
-            detail = f"{folder} repeats {found[ref.segment_id].container}"
+            detail = f"{_location(ref)} repeats {_location(found[ref.segment_id])}"
             duplicates.append(Rejection(ref.segment_id, "duplicate_segment", detail))
         else:
             found[ref.segment_id] = ref
     return sorted(found.values(), key=lambda r: r.segment_id), duplicates
 
 
+def member_path(name: str) -> PurePosixPath:
+    """A zip member's path, with `\\` read as a separator as Windows zip tools write it."""
+    return PurePosixPath(name.replace("\\", "/"))
+
+
 def is_unsafe_member(name: str) -> bool:
     """True for member names that would escape an extraction target."""
-    path = PurePosixPath(name.replace("\\", "/"))
+    path = member_path(name)
     return path.is_absolute() or ".." in path.parts or (len(name) > 1 and name[1] == ":")
 
 
 def discover_zip(path: Path) -> tuple[list[SegmentRef], list[Rejection]]:
-    """Segments inside a Chunk zip, plus a rejection for each member with an unsafe name."""
+    """Segments inside a Chunk zip, plus rejections: unsafe member names, repeated segments."""
     try:
         with zipfile.ZipFile(path) as archive:
             names = archive.namelist()
@@ -131,13 +145,14 @@ def discover_zip(path: Path) -> tuple[list[SegmentRef], list[Rejection]]:
         if is_unsafe_member(name):
             unsafe.append(Rejection(name, "unsafe_member_name", "absolute path or '..' in a zip"))
             continue
-        parts = _segment_parts(tuple(PurePosixPath(name).parts))
+        parts = _segment_parts(member_path(name).parts)
         if parts and parts[-1].isdigit():
             prefix = "/".join(parts) + "/"
             found.setdefault(prefix, _ref(parts, str(path), prefix))
     if not found:
         raise InputDataError(f"{path} holds no Comma2k19 segments")
-    return sorted(found.values(), key=lambda r: r.segment_id), unsafe
+    refs, duplicates = _one_per_segment(found)
+    return refs, unsafe + duplicates
 
 
 class SegmentFiles:
@@ -146,20 +161,19 @@ class SegmentFiles:
     def __init__(self, ref: SegmentRef, archive: zipfile.ZipFile | None) -> None:
         self.ref = ref
         self._archive = archive
+        self._members: dict[str, zipfile.ZipInfo] = {}
+        for info in archive.infolist() if archive is not None else ():
+            self._members.setdefault(member_path(info.filename).as_posix(), info)
 
     def _open(self, name: str) -> BinaryIO:
         if self._archive is None:
             return open(Path(self.ref.container) / name, "rb")
-        return self._archive.open(self.ref.prefix + name)
+        return self._archive.open(self._members[self.ref.prefix + name])
 
     def has(self, name: str) -> bool:
         if self._archive is None:
             return (Path(self.ref.container) / name).is_file()
-        try:
-            self._archive.getinfo(self.ref.prefix + name)
-        except KeyError:
-            return False
-        return True
+        return self.ref.prefix + name in self._members
 
     def load_array(self, name: str) -> np.ndarray:
         """One npy array; a missing or unreadable one is a SegmentDataError."""
@@ -177,14 +191,37 @@ class SegmentFiles:
         return self._open(layout.VIDEO)
 
     def load_scene(self) -> dict | None:
-        """The synthetic generator's scene attributes, or None for real recordings."""
+        """The synthetic generator's scene attributes, or None for real recordings.
+
+        The file must be a JSON object whose `static` part is an object and whose `per_frame`
+        part maps names to lists; value types are checked where the rows are built.
+        """
         if not self.has(layout.SCENE_FILE):
             return None
-        with self._open(layout.SCENE_FILE) as fh:
-            try:
-                return json.loads(fh.read())
-            except ValueError as exc:
-                raise SegmentDataError("unreadable_scene", str(exc)) from None
+        try:
+            with self._open(layout.SCENE_FILE) as fh:
+                scene = json.loads(fh.read())
+        except (ValueError, OSError, zipfile.BadZipFile) as exc:
+            raise SegmentDataError("unreadable_scene", f"{layout.SCENE_FILE}: {exc}") from None
+        if not _is_scene(scene):
+            raise SegmentDataError(
+                "invalid_scene",
+                f"{layout.SCENE_FILE} is not an object with a 'static' object and a "
+                "'per_frame' object of lists",
+            )
+        return scene
+
+
+def _is_scene(scene: object) -> bool:
+    """True for a JSON object with a `static` object and a `per_frame` object of lists."""
+    if not isinstance(scene, dict):
+        return False
+    static, per_frame = scene.get("static", {}), scene.get("per_frame", {})
+    return (
+        isinstance(static, dict)
+        and isinstance(per_frame, dict)
+        and all(isinstance(series, list) for series in per_frame.values())
+    )
 
 
 @contextlib.contextmanager
