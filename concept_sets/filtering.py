@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from concept_sets.cleanup import Similarity, clean_statements
 from concept_sets.layout import MAX_CHARS, NEAR_DUPLICATE_OVERLAP, OP_FILTER
-from concept_sets.registry import PublishedSet, load_set, publish_set
+from concept_sets.registry import PublishedSet, check_name, load_set, publish_set
 from pipeline.errors import InputDataError
 from pipeline.workspace import Workspace
 
@@ -34,6 +34,8 @@ def filter_set(
     Near-duplicates are judged by token overlap, or with `clip` by the cosine of that CLIP's
     text embeddings; `overlap` is the threshold of whichever is used.
     """
+    if name is not None:
+        check_name(name)
     parent = load_set(ws, ref)
     items = [(s, {"parent_line": i}) for i, s in enumerate(parent.statements, start=1)]
     similarity = clip_cosine(ws, clip, parent.statements) if clip else None

@@ -25,7 +25,7 @@ from concept_sets.layout import (
     TEMPLATES_FILE,
 )
 from concept_sets.llm import DEFAULT_KEY_ENV, ask_llm
-from concept_sets.registry import PublishedSet, publish_set
+from concept_sets.registry import PublishedSet, check_name, publish_set
 from concept_sets.seeding import permutation
 from pipeline.errors import InputDataError, UsageError
 from pipeline.workspace import Workspace
@@ -88,6 +88,8 @@ def generate_set(
     """Generate up to `count` cleaned statements and register them as a set."""
     if count < 1:
         raise UsageError(f"--count must be at least 1, not {count}")
+    if name is not None:
+        check_name(name)
     check_llm_options(llm_url, llm_model)
     limits = {"max_chars": max_chars, "overlap": overlap}
     if llm_url:

@@ -26,7 +26,7 @@ from concept_sets.synonyms import Synonym, SynonymFinder
 from concept_sets.text import template_end
 from concept_sets.wordnet import data_digest, load_wordnet, locate_wordnet
 from pipeline.errors import InputDataError, UsageError
-from pipeline.workspace import Workspace, artifact_id
+from pipeline.workspace import Workspace, artifact_id, check_name
 
 log = logging.getLogger(__name__)
 
@@ -194,6 +194,8 @@ def perturb_sets(
 ) -> list[PerturbResult]:
     """Make one perturbed set per rate from source (default: the shipped highway set)."""
     chosen = chosen_rates(rate, rates)
+    if name is not None:
+        check_name(name)
     parent = load_set(ws, source)
     k = len(parent.statements)
     for r in chosen:

@@ -33,6 +33,7 @@ from concept_sets.layout import (
 )
 from concept_sets.reading import has_control_characters, parse_statements
 from concept_sets.text import normalise
+from pipeline import workspace
 from pipeline.errors import InputDataError, UsageError
 from pipeline.workspace import Manifest, Workspace, artifact_id, canonical_json
 
@@ -96,7 +97,8 @@ def validate_statements(statements: list[str], *, max_chars: int = MAX_CHARS) ->
 
 
 def check_name(name: str) -> None:
-    """Refuse names that the shipped sets own."""
+    """Refuse names that cannot be aliases or that the shipped sets own."""
+    workspace.check_name(name)
     if name in RESERVED_NAMES:
         raise UsageError(f"the name {name!r} belongs to a shipped set; choose another")
 

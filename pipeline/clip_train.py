@@ -55,7 +55,15 @@ from pipeline.clip_models import (
 )
 from pipeline.errors import InputDataError, UsageError
 from pipeline.progress import progress_bar
-from pipeline.workspace import LATEST, MANIFEST, Manifest, Workspace, artifact_id, file_sha256
+from pipeline.workspace import (
+    LATEST,
+    MANIFEST,
+    Manifest,
+    Workspace,
+    artifact_id,
+    check_name,
+    file_sha256,
+)
 
 if TYPE_CHECKING:
     import torch
@@ -548,6 +556,8 @@ def train_clip(
     problems = config.problems()
     if problems:
         raise UsageError("; ".join(problems))
+    if name is not None:
+        check_name(name)
     dataset_id = ws.resolve(fmt.KIND, dataset)
     source = resolve_clip(init_spec(init), ws=ws)
     caption_source = CaptionSource.of(captions)

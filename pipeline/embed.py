@@ -53,7 +53,7 @@ from pipeline.clip_models import (
 from pipeline.errors import InputDataError, NotFoundError, UsageError
 from pipeline.frame_loader import FrameRing, allocate_ring, frame_batches, ring_slots
 from pipeline.progress import progress_bar
-from pipeline.workspace import LATEST, Workspace, artifact_id
+from pipeline.workspace import LATEST, Workspace, artifact_id, check_name, damaged, reading
 
 if TYPE_CHECKING:
     import torch
@@ -87,6 +87,7 @@ INDEX_SCHEMA = pa.schema(
     ]
 )
 JPEG_UNDECODABLE = "jpeg_undecodable"
+SHARD_COLUMNS = ("segment_id", "frame_index", "image")
 
 
 def sigma_tag(sigma: float) -> str:
@@ -224,17 +225,16 @@ class FrameDataset:
 
 
 def _load_shard(path: Path) -> pa.Table:
-    try:
-        return pq.read_table(path, columns=["segment_id", "frame_index", "image"])
-    except (OSError, pa.ArrowInvalid) as exc:
-        raise InputDataError(f"{path}: unreadable shard ({exc})") from None
+    with reading(path):
+        missing = sorted(set(SHARD_COLUMNS) - set(pq.read_schema(path).names))
+        if missing:
+            raise InputDataError(f"{path}: not a dataset shard (no {', '.join(missing)} column)")
+        return pq.read_table(path, columns=list(SHARD_COLUMNS))
 
 
 def _shard_rows(path: Path) -> int:
-    try:
+    with reading(path):
         return pq.ParquetFile(path).metadata.num_rows
-    except (OSError, pa.ArrowInvalid) as exc:
-        raise InputDataError(f"{path}: unreadable shard ({exc})") from None
 
 
 def _open_arrays(staging: Path, split: str, rows: int, dim: int, sigmas: Sequence[float]):
@@ -520,6 +520,8 @@ def embed(
     is missing, so a repeat with the same arguments does no model work.
     """
     _check_options(batch_size, workers)
+    if name is not None:
+        check_name(name)
     sigmas = normalise_sigmas(noise)
     dataset_id = ws.resolve(fmt.KIND, dataset)
     source = resolve_clip(clip, clip_checkpoint, ws=ws)
@@ -581,7 +583,10 @@ def _mmap_tensor(path: Path) -> torch.Tensor:
     """A read-only memory map of an .npy file as a tensor, without a copy (do not write to it)."""
     import torch
 
-    array = np.load(path, mmap_mode="r")
+    with reading(path):
+        array = np.load(path, mmap_mode="r")
+    if array.ndim != 2:
+        raise damaged(path, f"a {array.ndim}-D array, not [rows, width]")
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*not writable.*")
         return torch.from_numpy(array)
@@ -610,7 +615,8 @@ def load_index(ws: Workspace, ref: str, split: str) -> pa.Table:
     path = ws.path(KIND, artefact) / index_file(split)
     if not path.is_file():
         raise NotFoundError(f"embeddings {artefact} have no {split!r} split")
-    return pq.read_table(path)
+    with reading(path):
+        return pq.read_table(path)
 
 
 def load_text_embeddings(ws: Workspace, ref: str) -> torch.Tensor:

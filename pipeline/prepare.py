@@ -31,7 +31,7 @@ from pipeline.prepare_segment import PrepareConfig, process_segment
 from pipeline.progress import progress_bar
 from pipeline.shards import assign_splits, write_split
 from pipeline.sources import ResolvedSource, SourceSpec, resolve_source
-from pipeline.workspace import Workspace, artifact_id, write_json_atomic
+from pipeline.workspace import Workspace, artifact_id, check_name, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -256,6 +256,8 @@ def prepare(
 ) -> PrepareResult:
     """Prepare a dataset (or, with num_shards > 1, this machine's part of one)."""
     _check_run_options(config, workers, num_shards, shard_index)
+    if name is not None:
+        check_name(name)
     resolved = resolve_source(ws, source)
     refs = [r for r in resolved.refs if in_partition(r, num_shards, shard_index)]
     inputs, params, dataset_id, part_params, part_id = _ids(
@@ -301,6 +303,8 @@ def merge_parts(ws: Workspace, *, parts: list[str], name: str | None = None) -> 
     """Join the parts made with --num-shards into the dataset a single run would have made."""
     if not parts:
         raise UsageError("give the part ids to merge")
+    if name is not None:
+        check_name(name)
     ids = [ws.resolve("part", p) for p in parts]
     infos = [json.loads((ws.path("part", i) / PART_INFO).read_text()) for i in ids]
     first = infos[0]

@@ -30,7 +30,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from pipeline.errors import InputDataError
-from pipeline.workspace import LOCKS, Workspace, file_lock
+from pipeline.workspace import LOCKS, Workspace, file_lock, reading
 
 log = logging.getLogger(__name__)
 
@@ -170,6 +170,11 @@ class TableSpec:
     def file(self) -> str:
         return f"{self.name}.parquet"
 
+    @property
+    def fix(self) -> str:
+        """What to do about an unusable file of this table."""
+        return f"move it away and run {self.writer} again"
+
 
 TABLES = {
     spec.name: spec
@@ -225,12 +230,14 @@ def read_table(ws: Workspace, name: str) -> pa.Table:
     if not path.is_file():
         return spec.schema.empty_table()
     check_schema(path, spec)
-    return pq.read_table(path).replace_schema_metadata(None)
+    with reading(path, spec.fix):
+        return pq.read_table(path).replace_schema_metadata(None)
 
 
 def check_schema(path: Path, spec: TableSpec) -> None:
-    """Refuse a results file written with another schema (it would mix meanings)."""
-    schema = pq.read_schema(path)
+    """Refuse a results file written with another schema (it would mix meanings), or unreadable."""
+    with reading(path, spec.fix):
+        schema = pq.read_schema(path)
     version = (schema.metadata or {}).get(VERSION_KEY)
     if version != str(SCHEMA_VERSION).encode():
         why = f"version {(version or b'?').decode()}, this tool writes {SCHEMA_VERSION}"
@@ -238,10 +245,7 @@ def check_schema(path: Path, spec: TableSpec) -> None:
         why = f"columns {', '.join(schema.names)}; this tool writes {', '.join(spec.schema.names)}"
     else:
         return
-    raise InputDataError(
-        f"{path} was written with another results schema ({why}); move it away and run "
-        f"{spec.writer} again"
-    )
+    raise InputDataError(f"{path} was written with another results schema ({why}); {spec.fix}")
 
 
 def _keys(table: pa.Table, columns: Sequence[str]) -> pa.Array:

@@ -15,15 +15,16 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from pipeline.errors import LockedError, NotFoundError, UsageError
+from pipeline.errors import InputDataError, LockedError, NotFoundError, UsageError
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +55,11 @@ RECORDED_PACKAGES = (
     "open_clip_torch",
     "nltk",
 )
+# What a name, an id or an id prefix may look like: nothing a path or a glob would interpret.
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+NAME_RULE = "letters, digits, '-', '_' or '.' (not first)"
+# The JSON types of the manifest fields (annotations are strings under `from __future__`).
+_FIELD_TYPES = {"str": str, "int": int, "dict": dict}
 
 
 def canonical_json(obj: Any) -> str:
@@ -85,6 +91,35 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
+def check_name(name: str) -> None:
+    """Refuse a name that could not be an alias (empty, 'latest', path or glob characters)."""
+    if name == LATEST or not NAME_PATTERN.fullmatch(name):
+        raise UsageError(f"bad name {name!r}: use {NAME_RULE}, not 'latest'")
+
+
+def _artefact_folder(path: Path) -> Path:
+    """The artefact folder (the nearest one with a manifest) that holds path."""
+    return next((p for p in path.parents if (p / MANIFEST).is_file()), path.parent)
+
+
+def damaged(path: Path, problem: str, fix: str | None = None) -> InputDataError:
+    """The error for a workspace file that cannot be used: which file, what is wrong, the fix."""
+    fix = fix or f"delete {_artefact_folder(path)} and rerun the command that makes it"
+    return InputDataError(f"{path} is damaged ({problem}); {fix}")
+
+
+@contextlib.contextmanager
+def reading(path: Path, fix: str | None = None) -> Iterator[None]:
+    """Turn a failure to read or parse path (JSON, Parquet, .npy) into `damaged(path, ...)`."""
+    try:
+        yield
+    except FileNotFoundError:
+        raise damaged(path, "missing", fix) from None
+    except (OSError, EOFError, ValueError) as exc:
+        problem = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise damaged(path, problem, fix) from None
+
+
 def write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON through a temporary file and a rename, so readers never see half a file."""
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
@@ -108,8 +143,18 @@ class Manifest:
 
     @classmethod
     def load(cls, path: Path) -> Manifest:
-        data = json.loads(path.read_text())
-        return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
+        """Read a manifest; a damaged one (not JSON, wrong shape) raises an InputDataError."""
+        with reading(path):
+            data = json.loads(path.read_text())
+        if not isinstance(data, dict):
+            raise damaged(path, f"JSON {type(data).__name__}, not an object")
+        for f in fields(cls):
+            required = f.default is MISSING and f.default_factory is MISSING
+            if (required or f.name in data) and not isinstance(
+                data.get(f.name), _FIELD_TYPES[f.type]
+            ):
+                raise damaged(path, f"{f.name!r} is missing or not a JSON {f.type}")
+        return cls(**{f.name: data[f.name] for f in fields(cls) if f.name in data})
 
 
 def hash_files(folder: Path) -> dict[str, dict]:
@@ -169,13 +214,24 @@ class Workspace:
         return sorted(found, key=lambda m: (m.created_at, m.id))
 
     def aliases(self) -> dict[str, dict[str, str]]:
+        """The alias table, kind -> name -> id; a damaged one raises an InputDataError."""
         path = self.root / ALIASES
-        return json.loads(path.read_text()) if path.is_file() else {}
+        if not path.is_file():
+            return {}
+        fix = "repair or delete it (ids still work; set names again with --name)"
+        with reading(path, fix):
+            table = json.loads(path.read_text())
+        if not isinstance(table, dict) or not all(
+            isinstance(names, dict)
+            and all(isinstance(i, str) and NAME_PATTERN.fullmatch(i) for i in names.values())
+            for names in table.values()
+        ):
+            raise damaged(path, "not a table of kind -> name -> id", fix)
+        return table
 
     def set_alias(self, kind: str, name: str, artefact: str) -> None:
         """Point a name at an id (names are aliases, never instead of ids)."""
-        if not name or name == LATEST or "/" in name or name.startswith("."):
-            raise UsageError(f"bad name {name!r}: use letters, digits, '-' or '_', not 'latest'")
+        check_name(name)
         if not self.exists(kind, artefact):
             raise NotFoundError(f"cannot name {kind} {artefact!r}: it does not exist")
         self.root.mkdir(parents=True, exist_ok=True)
@@ -194,6 +250,11 @@ class Workspace:
         alias = self.aliases().get(kind, {}).get(ref)
         if alias:
             return alias
+        if ref and not NAME_PATTERN.fullmatch(ref):
+            raise UsageError(
+                f"bad {kind} reference {ref!r}: give an id, an id prefix, a name or 'latest' "
+                f"({NAME_RULE})"
+            )
         if self.exists(kind, ref):
             return ref
         folder = self.kind_dir(kind)

@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -30,7 +31,7 @@ from pipeline.embed import (
     resolve_image_cache,
     text_cache_for,
 )
-from pipeline.errors import PipelineError
+from pipeline.errors import InputDataError, PipelineError
 from pipeline.workspace import Workspace
 from tests.dataset_factory import make_dataset
 
@@ -266,3 +267,21 @@ def test_bad_input_is_a_one_line_error(tmp_path, monkeypatch, extra, code, needl
     errors = [line for line in result.output.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and needle in errors[0]
     assert "Traceback" not in result.output
+
+
+@pytest.mark.parametrize(
+    ("damage", "needle"),
+    [("drop_image", "no image column"), ("truncate", "is damaged")],
+)
+def test_a_damaged_shard_is_one_short_error(tmp_path, damage, needle):
+    ws = Workspace(tmp_path / "ws")
+    dataset_id = make_dataset(ws, frames_per_split=2, shards_per_split=1)
+    shard = fmt.split_shards(ws.path(fmt.KIND, dataset_id), "train")[0]
+    if damage == "drop_image":
+        table = pq.read_table(shard)
+        pq.write_table(table.drop_columns(["image"]), shard)
+    else:
+        shard.write_bytes(shard.read_bytes()[:300])
+    with pytest.raises(InputDataError, match=needle) as caught:
+        embed_images(ws, dataset_id, load_clip("tiny"), (), batch_size=2, workers=0)
+    assert "\n" not in str(caught.value)

@@ -32,7 +32,7 @@ from training.dcg import load_data, load_trained, train_dcg
 from training.drive import train_drive
 from training.drive_config import drive_config
 from training.eval_metrics import error_metrics, topk_overlap
-from training.evaluate import EvalGrid, evaluate, evaluate_run, latest_runs
+from training.evaluate import EvalGrid, RunEvaluation, evaluate, evaluate_run, latest_runs
 from training.perturbations import (
     DEFAULT_P1,
     DEFAULT_P2,
@@ -362,3 +362,10 @@ def test_p2_retrain_refuses_drive_runs_and_unknown_modes(etoy):
         app, ["-w", str(etoy.ws.root), "evaluate", "--run", etoy.dcg, "--p2", "regrow"]
     )
     assert out.exit_code == 2 and "--p2 mode 'regrow'" in out.output
+
+
+def test_summary_columns_stay_apart_after_long_names():
+    figures = {"overlap@10": 0.5, "teacher_overlap@10": 0.25}
+    lines = RunEvaluation("r", "dcg", "test", 1.0, True, {"clean": figures}).lines()
+    assert lines[0].split() == ["condition", "overlap@10", "teacher_overlap@10"]
+    assert lines[1].split() == ["clean", "0.5000", "0.2500"]

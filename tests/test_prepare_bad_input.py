@@ -20,6 +20,7 @@ from pipeline import dataset_format as fmt
 from pipeline.cli import app
 from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import discover_dir, discover_dir_with_duplicates, discover_zip
+from pipeline.errors import UsageError
 from pipeline.prepare import prepare
 from pipeline.prepare_segment import PrepareConfig
 from pipeline.sources import FINGERPRINT_EDGE_BYTES, SourceSpec, dir_fingerprint
@@ -298,3 +299,12 @@ def test_zip_members_failing_their_crc_are_rejections(raw_tree, tmp_path):
         f"{routes[3]}/0": "unreadable_array",
     }
     assert all("CRC" in detail for _, detail in rejects.values()), rejects
+
+
+@pytest.mark.parametrize("name", ["../x", "", "a b", "latest"])
+def test_a_bad_name_is_refused_before_any_work(raw_tree, tmp_path, name):
+    ws = Workspace(tmp_path / "ws")
+    source = SourceSpec(kind="dir", path=raw_tree)
+    with pytest.raises(UsageError, match="bad name"):
+        prepare(ws, source=source, config=SMALL, name=name)
+    assert not ws.kind_dir(fmt.KIND).exists() or not list(ws.kind_dir(fmt.KIND).iterdir())

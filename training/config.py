@@ -92,6 +92,10 @@ class DCGConfig:
             (self.lr > 0 and self.weight_decay >= 0, "--lr must be > 0 and --weight-decay >= 0"),
             (self.batch_size >= 1 and self.epochs >= 1, "--batch-size and --epochs must be >= 1"),
             (self.max_steps >= 1, "max_steps must be >= 1"),
+            (
+                self.num_threads is None or self.num_threads >= 1,
+                f"--threads must be >= 1, not {self.num_threads}",
+            ),
             (self.angle_weight >= 0 and self.distance_weight >= 0, "loss weights must be >= 0"),
         ]
         for ok, message in checks:

@@ -18,7 +18,7 @@ import torch
 
 from pipeline.clip_models import resolve_device
 from pipeline.errors import InputDataError, UsageError
-from pipeline.workspace import Workspace
+from pipeline.workspace import Workspace, check_name, damaged
 from training import runs
 from training.checkpoints import load_checkpoint, model_from_checkpoint
 from training.config import PRESETS, DCGConfig, config_from_dict
@@ -97,16 +97,35 @@ def run_summary(history: list[dict], best_epoch: int, targets: tuple[str, ...]) 
     }
 
 
+@dataclass(frozen=True)
+class SavedRun:
+    """A run's config.json, with the inputs and DCG config it records rebuilt."""
+
+    data: dict
+    inputs: TrainInputs
+    config: DCGConfig
+
+
+def read_saved(run_dir: Path) -> SavedRun:
+    """Read a run's config.json; one without usable inputs or config raises an InputDataError."""
+    saved = runs.read_config(run_dir)
+    try:
+        return SavedRun(saved, TrainInputs(**saved["inputs"]), config_from_dict(saved["config"]))
+    except (KeyError, TypeError, AttributeError, ValueError) as exc:
+        problem = f"no usable inputs and config: {type(exc).__name__} {exc}"
+        raise damaged(run_dir / runs.CONFIG_FILE, problem) from None
+
+
 def _finished(ws: Workspace, run_id: str) -> RunResult:
     manifest = ws.manifest(runs.KIND, run_id)
-    saved = runs.read_config(ws.path(runs.KIND, run_id))
+    found = read_saved(ws.path(runs.KIND, run_id))
     extra = manifest.extra
     return RunResult(
         run_id=run_id,
         path=ws.path(runs.KIND, run_id),
         cache_hit=True,
-        inputs=TrainInputs(**saved["inputs"]),
-        config=config_from_dict(saved["config"]),
+        inputs=found.inputs,
+        config=found.config,
         best_epoch=extra["best_epoch"],
         epochs=extra["epochs"],
         resumed_from=extra["epochs"],
@@ -130,14 +149,16 @@ def train_dcg(
     threads included, so the result matches an uninterrupted run); the other arguments are
     then ignored.
     """
+    if name is not None:
+        check_name(name)
     if resume is not None:
         found = runs.find_run(ws, resume)
-        saved = runs.read_config(found.path)
-        if saved.get("stage") != STAGE:
-            raise UsageError(f"run {found.id} is a {saved.get('stage')} run, not {STAGE}")
-        config = config_from_dict(saved["config"])
-        dataset, embeddings = saved["inputs"]["dataset"], saved["inputs"]["embeddings"]
-        concepts = saved["inputs"]["text_embeddings"]
+        saved = read_saved(found.path)
+        if saved.data.get("stage") != STAGE:
+            raise UsageError(f"run {found.id} is a {saved.data.get('stage')} run, not {STAGE}")
+        config = saved.config
+        dataset, embeddings = saved.inputs.dataset, saved.inputs.embeddings
+        concepts = saved.inputs.text_embeddings
     config = (config or PRESETS["paper"]).validate()
     inputs = resolve_inputs(ws, dataset=dataset, embeddings=embeddings, concepts=concepts)
     run_id = runs.run_id(STAGE, inputs.ids(), config.id_params())
@@ -270,15 +291,14 @@ def load_trained(
     found = runs.find_run(ws, run)
     if not found.finished:
         raise UsageError(f"run {found.id} has not finished; resume it with --resume {found.id}")
+    saved = read_saved(found.path)
     payload = load_checkpoint(found.path / checkpoint, resolve_device(device))
-    saved = runs.read_config(found.path)
-    inputs = TrainInputs(**saved["inputs"])
     text = None
     if concepts is not None:
-        other = resolve_inputs(ws, embeddings=inputs.embeddings, concepts=concepts)
+        other = resolve_inputs(ws, embeddings=saved.inputs.embeddings, concepts=concepts)
         text = text_embeddings(ws, other.text_embeddings)
     model = model_from_checkpoint(payload, text).to(resolve_device(device))
-    return TrainedModel(found.id, model, config_from_dict(saved["config"]), inputs, payload)
+    return TrainedModel(found.id, model, saved.config, saved.inputs, payload)
 
 
 def predict_split(

@@ -32,7 +32,7 @@ from torch import Tensor
 from pipeline import embed
 from pipeline.clip_models import resolve_device
 from pipeline.errors import NotFoundError, UsageError
-from pipeline.workspace import LATEST, Workspace
+from pipeline.workspace import LATEST, Workspace, check_name
 from training import dcg, runs
 from training.checkpoints import load_checkpoint, model_from_checkpoint
 from training.data import Batch, SplitData, batches
@@ -392,6 +392,8 @@ def train_drive(
     config: the settings (default: the preset's). The same teacher and settings give the same
     run id: a finished run is a cache hit, an interrupted one continues from its last epoch.
     """
+    if name is not None:
+        check_name(name)
     if config is None:
         if preset not in PRESETS:
             raise UsageError(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")

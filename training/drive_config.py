@@ -97,6 +97,10 @@ class DriveConfig:
             (self.lr > 0 and self.weight_decay >= 0, "--lr must be > 0 and --weight-decay >= 0"),
             (self.batch_size >= 1 and self.epochs >= 1, "--batch-size and --epochs must be >= 1"),
             (
+                self.num_threads is None or self.num_threads >= 1,
+                f"--threads must be >= 1, not {self.num_threads}",
+            ),
+            (
                 not self.finetune_clip or self.pgd_space == "pixel",
                 "--finetune-clip needs --pgd-space pixel (embedding space never runs CLIP)",
             ),

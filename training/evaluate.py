@@ -36,11 +36,11 @@ from pipeline import results as res
 from pipeline.clip_models import resolve_device
 from pipeline.errors import NotFoundError, UsageError
 from pipeline.progress import progress_bar
-from pipeline.workspace import Workspace
+from pipeline.workspace import Workspace, reading
 from training import runs as run_layout
 from training.config import config_from_dict
 from training.data import SplitData
-from training.dcg import TrainedModel, load_data, load_trained, train_dcg
+from training.dcg import TrainedModel, load_data, load_trained, read_saved, train_dcg
 from training.eval_metrics import check_k, error_metrics, mean_overlap, topk_indices
 from training.inputs import text_embeddings
 from training.perturbations import (
@@ -133,9 +133,11 @@ class RunEvaluation:
     def lines(self) -> list[str]:
         """A short text table of the headline figures, one condition a line."""
         names = sorted({key for figures in self.summary.values() for key in figures})
-        head = f"{'condition':<14}" + "".join(f"{n:>16}" for n in names)
+        width = {n: max(12, len(n) + 2) for n in names}  # a gap even after a long name
+        head = f"{'condition':<14}" + "".join(f"{n:>{width[n]}}" for n in names)
         rows = [
-            f"{condition:<14}" + "".join(f"{figures.get(n, float('nan')):>16.4f}" for n in names)
+            f"{condition:<14}"
+            + "".join(f"{figures.get(n, float('nan')):>{width[n]}.4f}" for n in names)
             for condition, figures in self.summary.items()
         ]
         return [head, *rows]
@@ -196,8 +198,8 @@ def latest_runs(ws: Workspace, stages: Sequence[str] = DEFAULT_STAGES) -> list[s
 
 def _load_run(ws: Workspace, ref: str, device: str) -> _Run:
     found = run_layout.find_run(ws, ref)
-    saved = run_layout.read_config(found.path)
-    concept_set = saved.get("inputs", {}).get("concepts")
+    saved = read_saved(found.path).data
+    concept_set = saved["inputs"].get("concepts")
     if concept_set and not ws.exists(CONCEPTS_KIND, concept_set):
         raise NotFoundError(
             f"run {found.id} was trained on concept set {concept_set}, which is no longer in "
@@ -419,7 +421,8 @@ def _train_seconds(run_dir) -> float | None:
     path = run_dir / run_layout.METRICS_FILE
     if not path.is_file():
         return None
-    table = pq.read_table(path)
+    with reading(path):
+        table = pq.read_table(path)
     return (
         float(sum(table.column("seconds").to_pylist())) if "seconds" in table.schema.names else None
     )
