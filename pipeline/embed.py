@@ -53,7 +53,15 @@ from pipeline.clip_models import (
 from pipeline.errors import InputDataError, NotFoundError, UsageError
 from pipeline.frame_loader import FrameRing, allocate_ring, frame_batches, ring_slots
 from pipeline.progress import progress_bar
-from pipeline.workspace import LATEST, Workspace, artifact_id, check_name, damaged, reading
+from pipeline.workspace import (
+    LATEST,
+    Workspace,
+    artifact_id,
+    check_name,
+    damaged,
+    reading,
+    write_json_atomic,
+)
 
 if TYPE_CHECKING:
     import torch
@@ -367,25 +375,28 @@ def _embed_split(
         preprocess=clip.preprocess,
         standardised=clip.device.type == "cpu",
     )
-    started = time.perf_counter()
+    started, computed = time.perf_counter(), 0
     with progress_bar(f"embed {split}", rows) as bar:
         offset = 0
         for index, (shard, size) in enumerate(zip(shards, sizes, strict=True)):
             marker = progress / f"{split}-{index:05d}.json"
             if marker.is_file():
-                done = json.loads(marker.read_text())
+                with reading(marker):
+                    done = json.loads(marker.read_text())
+                log.info("%s: shard %d was embedded by an earlier run", split, index)
             else:
                 advance = functools.partial(bar.advance, 0)
                 found = _embed_shard(clip, shard, arrays, offset, sigmas, ring, workers, advance)
                 done = {"rows": size, "invalid": {str(k): v for k, v in found.items()}}
-                marker.write_text(json.dumps(done))
+                write_json_atomic(marker, done)
+                computed += size
             if done["rows"] != size:
                 raise InputDataError(f"{shard} changed while it was being embedded; rerun")
             invalid.update({offset + int(k): v for k, v in done["invalid"].items()})
             bar.update(0, completed=offset + size)
             offset += size
         elapsed = time.perf_counter() - started
-        bar.update(0, rate=f"{rows / elapsed:.0f} frames/s" if elapsed > 0 else "")
+        bar.update(0, rate=f"{computed / elapsed:.0f} frames/s" if computed else "")
     _write_index(staging, dataset, split, invalid)
     if invalid:
         log.warning("%s: %d frames could not be decoded (valid=false)", split, len(invalid))

@@ -9,11 +9,9 @@ would have made (same id, same rows).
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import hashlib
 import json
 import logging
-import multiprocessing
 import os
 import shutil
 import time
@@ -27,11 +25,18 @@ from pipeline import dataset_format as fmt
 from pipeline.comma2k19.segment import SegmentRef
 from pipeline.datacard import config_dict, render_card, signal_stats
 from pipeline.errors import InputDataError, UsageError
+from pipeline.pools import run_in_pool
 from pipeline.prepare_segment import PrepareConfig, process_segment
 from pipeline.progress import progress_bar
 from pipeline.shards import assign_splits, write_split
 from pipeline.sources import ResolvedSource, SourceSpec, resolve_source
-from pipeline.workspace import Workspace, artifact_id, check_name, write_json_atomic
+from pipeline.workspace import (
+    Workspace,
+    artifact_id,
+    atomic_path,
+    check_name,
+    write_json_atomic,
+)
 
 log = logging.getLogger(__name__)
 
@@ -74,9 +79,8 @@ def run_segment(ref: SegmentRef, config: PrepareConfig, parts_dir: Path, threads
     if outcome is not None:
         summary = {**outcome.summary, "reason": outcome.reason, "detail": outcome.detail}
         if outcome.rows is not None:
-            tmp = parts_dir / f".{key}.parquet.tmp"
-            pq.write_table(outcome.rows, tmp, compression="zstd")
-            tmp.replace(parts_dir / f"{key}.parquet")
+            with atomic_path(parts_dir / f"{key}.parquet") as tmp:
+                pq.write_table(outcome.rows, tmp, compression="zstd")
     summary.update(segment_id=ref.segment_id, route_id=ref.route_id, chunk=ref.chunk, key=key)
     if summary["reason"] != UNEXPECTED:  # may not recur: a rerun tries it again
         write_json_atomic(parts_dir / f"{key}.json", summary)
@@ -118,11 +122,8 @@ def _process_all(
             for ref in todo:
                 done(run_segment(ref, config, parts_dir, threads))
         else:
-            context = multiprocessing.get_context("spawn")
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-                jobs = [pool.submit(run_segment, ref, config, parts_dir, threads) for ref in todo]
-                for future in cf.as_completed(jobs):
-                    done(future.result())
+            jobs = [(ref, config, parts_dir, threads) for ref in todo]
+            run_in_pool(run_segment, jobs, workers=workers, on_result=done)
     if failed:
         first = failed[0]
         raise InputDataError(

@@ -30,7 +30,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from pipeline.errors import InputDataError
-from pipeline.workspace import LOCKS, Workspace, file_lock, reading
+from pipeline.workspace import LOCKS, Workspace, atomic_path, file_lock, reading
 
 log = logging.getLogger(__name__)
 
@@ -280,16 +280,15 @@ def replace_rows(ws: Workspace, name: str, rows: pa.Table | list[dict]) -> int:
     merged = pa.concat_tables([old, new]) if old.num_rows else new
     path = table_path(ws, name)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    pq.write_table(merged.cast(_with_version(spec.schema)), tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        pq.write_table(merged.cast(_with_version(spec.schema)), tmp)
     log.debug("results %s: %d new rows, %d in all", name, new.num_rows, merged.num_rows)
     return merged.num_rows
 
 
 def results_lock(ws: Workspace):
-    """The lock every writer of the results tables holds (one evaluation at a time)."""
-    return file_lock(ws.root / LOCKS / "results.lock", "the results tables")
+    """The lock every writer of the results tables holds; writes are short, so others wait."""
+    return file_lock(ws.root / LOCKS / "results.lock", "the results tables", wait=True)
 
 
 def _sql_text(value: str) -> str:

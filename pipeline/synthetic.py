@@ -12,12 +12,10 @@ import dataclasses
 import json
 import logging
 import math
-import multiprocessing
 import os
 import shutil
 import time
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -27,6 +25,7 @@ import numpy as np
 
 from pipeline.comma2k19 import layout
 from pipeline.errors import PipelineError, UsageError
+from pipeline.pools import run_in_pool
 from pipeline.progress import progress_bar
 from pipeline.synthetic_render import (
     LANE_WIDTH_M,
@@ -573,12 +572,9 @@ def _render_all(
             for index, planned in todo:
                 done(_render_planned(staging, index, planned))
             return
-        context = multiprocessing.get_context("spawn")
+        jobs = [(staging, i, p) for i, p in todo]
         try:
-            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=context) as pool:
-                futures = [pool.submit(_render_planned, staging, i, p) for i, p in todo]
-                for future in as_completed(futures):
-                    done(future.result())
+            run_in_pool(_render_planned, jobs, workers=min(workers, len(todo)), on_result=done)
         except BrokenProcessPool:
             raise PipelineError(
                 "a synthetic render worker died (out of memory?); rerun to resume, "

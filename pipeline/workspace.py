@@ -58,6 +58,8 @@ RECORDED_PACKAGES = (
 # What a name, an id or an id prefix may look like: nothing a path or a glob would interpret.
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 NAME_RULE = "letters, digits, '-', '_' or '.' (not first)"
+TMP_INFIX = ".tmp"
+TEMPORARY = re.compile(r"\..+\.tmp\d+")
 # The JSON types of the manifest fields (annotations are strings under `from __future__`).
 _FIELD_TYPES = {"str": str, "int": int, "dict": dict}
 
@@ -120,11 +122,32 @@ def reading(path: Path, fix: str | None = None) -> Iterator[None]:
         raise damaged(path, problem, fix) from None
 
 
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary sibling to write, renamed onto path on success and removed on any failure.
+
+    Readers never see half a file; a kill that skips the clean-up leaves a `.NAME.tmpPID` file,
+    which publishing drops (`drop_temporaries`).
+    """
+    tmp = path.with_name(f".{path.name}{TMP_INFIX}{os.getpid()}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def drop_temporaries(folder: Path) -> None:
+    """Remove the temporary files of writes that a killed process never finished."""
+    for path in folder.rglob(f".*{TMP_INFIX}*"):
+        if path.is_file() and TEMPORARY.fullmatch(path.name):
+            path.unlink()
+
+
 def write_json_atomic(path: Path, obj: Any) -> None:
     """Write JSON through a temporary file and a rename, so readers never see half a file."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
 
 
 @dataclass
@@ -168,12 +191,15 @@ def hash_files(folder: Path) -> dict[str, dict]:
 
 
 @contextlib.contextmanager
-def file_lock(path: Path, what: str) -> Iterator[None]:
-    """Hold an exclusive, non-blocking lock; the OS drops it if the process dies."""
+def file_lock(path: Path, what: str, *, wait: bool = False) -> Iterator[None]:
+    """Hold an exclusive lock, failing at once if held (or waiting, for short writes).
+
+    The OS drops the lock if the process dies.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w") as fh:
         try:
-            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fh, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
         except BlockingIOError:
             raise LockedError(
                 f"another run is writing {what} (lock {path}); wait for it to finish"
@@ -299,6 +325,7 @@ class Workspace:
                 shutil.rmtree(final)
             manifest.created_at = datetime.now(timezone.utc).isoformat()
             manifest.packages = package_versions()
+            drop_temporaries(staging)
             manifest.files = hash_files(staging)
             write_json_atomic(staging / MANIFEST, asdict(manifest))
             os.replace(staging, final)

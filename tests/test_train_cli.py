@@ -41,3 +41,20 @@ def test_bad_stage_and_option_values(tmp_path: Path) -> None:
     assert invoke(toy.ws.root, "--stage", "eval").exit_code == 2
     bad = invoke(toy.ws.root, "--stage", "dcg", "--telemetry", "future")
     assert bad.exit_code == 2 and "--telemetry" in bad.output
+    resume = invoke(toy.ws.root, "--stage", "drive", "--resume", "abc")
+    assert resume.exit_code == 2 and "--resume continues a DCG run" in resume.output
+
+
+def test_ctrl_c_is_one_line_that_says_a_rerun_resumes(tmp_path: Path, monkeypatch) -> None:
+    from training import dcg
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(dcg, "train_dcg", interrupted)
+    toy = toy_workspace(tmp_path / "ws")
+    result = invoke(toy.ws.root, "--stage", "dcg", "--concepts", toy.concepts, *TINY)
+    assert result.exit_code == 130
+    assert result.output.strip().splitlines() == [
+        "error: interrupted; finished pieces are kept, so the same command resumes"
+    ]

@@ -9,13 +9,13 @@ The training state (`last.pt`) adds `optimizer`, `rng`, `history`, `best_epoch` 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from pipeline.errors import InputDataError, NotFoundError
+from pipeline.workspace import atomic_path
 from training.model import DCGModel, ModelSpec
 
 CHECKPOINT_FORMAT = 1
@@ -24,9 +24,8 @@ CHECKPOINT_FORMAT = 1
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     """Write a checkpoint through a temporary file and a rename (never half a file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save({"format": CHECKPOINT_FORMAT, **payload}, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save({"format": CHECKPOINT_FORMAT, **payload}, tmp)
 
 
 def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str, Any]:

@@ -24,6 +24,7 @@ import torch
 
 from pipeline.errors import PipelineError
 from pipeline.progress import progress_bar
+from pipeline.workspace import atomic_path
 from training.checkpoints import load_checkpoint, model_payload, save_checkpoint
 from training.data import Batch, SplitData, batches, epoch_order
 from training.losses import supervised_terms, weighted_sum
@@ -130,10 +131,8 @@ def baseline_metrics(model: DCGModel, data: SplitData) -> dict[str, float]:
 
 def write_metrics(run_dir: Path, history: list[dict]) -> None:
     """Rewrite metrics.parquet from the history (small: one row per epoch)."""
-    path = run_dir / METRICS_FILE
-    tmp = path.with_name(f".{path.name}.tmp")
-    pq.write_table(pa.Table.from_pylist(history), tmp)
-    tmp.replace(path)
+    with atomic_path(run_dir / METRICS_FILE) as tmp:
+        pq.write_table(pa.Table.from_pylist(history), tmp)
 
 
 def _restore(model, optimizer, run_dir: Path, device) -> FitOutcome:

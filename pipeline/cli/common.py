@@ -14,6 +14,8 @@ from pipeline.errors import PipelineError
 from pipeline.workspace import Workspace
 
 OS_ERROR_EXIT = 8
+INTERRUPTED_EXIT = 130  # what shells report for a Ctrl-C
+INTERRUPTED = "interrupted; finished pieces are kept, so the same command resumes"
 err_console = Console(stderr=True)
 out_console = Console()
 
@@ -45,7 +47,7 @@ def _fail(message: str, code: int) -> typer.Exit:
 
 
 def handles_errors(func: Callable) -> Callable:
-    """Turn project and operating-system errors into one line on stderr and an exit code."""
+    """Turn project and operating-system errors, and Ctrl-C, into one line and an exit code."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -55,5 +57,7 @@ def handles_errors(func: Callable) -> Callable:
             raise _fail(str(exc), exc.exit_code) from None
         except OSError as exc:
             raise _fail(os_error_message(exc), OS_ERROR_EXIT) from None
+        except KeyboardInterrupt:
+            raise _fail(INTERRUPTED, INTERRUPTED_EXIT) from None
 
     return wrapper

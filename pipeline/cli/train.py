@@ -101,6 +101,11 @@ def train_command(
     """
     if stage not in STAGES:
         raise UsageError(f"--stage must be one of {', '.join(STAGES)}, not {stage!r}")
+    if resume and stage == "drive":
+        raise UsageError(
+            "--resume continues a DCG run; an interrupted DRIVE run resumes when you rerun the "
+            "same train --stage drive command"
+        )
     ws = workspace_of(ctx)
     shared = {
         "lr": lr,
