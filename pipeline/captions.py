@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import logging
 import random
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +35,7 @@ KEEP_PHRASE = 0.8
 KEY_COLUMNS = ("segment_id", "frame_index")
 CAPTION_COLUMN = "caption"
 CAPTION_FORMATS = (".parquet", ".csv")
+INTEGER = re.compile(r"[+-]?[0-9]+")  # a frame_index in a CSV file
 SCENE_SOURCE = "scene"
 FILE_SOURCE = "file"
 TEMPLATE = "a photo of"
@@ -197,12 +199,12 @@ def load_caption_file(path: Path) -> dict[tuple[str, int], list[str]]:
     found: dict[tuple[str, int], list[str]] = {}
     rows = zip(*(table.column(c).to_pylist() for c in columns), strict=True)
     for line, (segment_id, frame_index, caption) in enumerate(rows, start=1):
-        try:
-            key = (str(segment_id), int(frame_index))
-        except (TypeError, ValueError):
+        index = _frame_index(frame_index)
+        if index is None:
             raise InputDataError(
                 f"--captions {path}: row {line} has frame_index {frame_index!r}, not an integer"
-            ) from None
+            )
+        key = (str(segment_id), index)
         if segment_id is None or not isinstance(caption, str) or not caption.strip():
             raise InputDataError(f"--captions {path}: row {line} has no segment_id or caption")
         found.setdefault(key, []).append(caption.strip())
@@ -211,11 +213,28 @@ def load_caption_file(path: Path) -> dict[tuple[str, int], list[str]]:
     return found
 
 
+def _frame_index(value: object) -> int | None:
+    """A frame_index cell as an int (an integer, or a string of digits as CSV has), else None."""
+    # Floats are refused even where whole (Parquet 0.0, like CSV "0.0"): never truncated.
+    if isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if isinstance(value, str) and INTEGER.fullmatch(value.strip()):
+        return int(value)
+    return None
+
+
 def _read_csv(path: Path) -> pa.Table:
-    with open(path, newline="", encoding="utf-8") as fh:
+    """A CSV caption file as a table of strings (a BOM, as Excel writes, is dropped)."""
+    with open(path, newline="", encoding="utf-8-sig") as fh:
         reader = csv.DictReader(fh)
         records = list(reader)
         names = list(reader.fieldnames or [])
+    for line, record in enumerate(records, start=1):
+        if None in record:  # DictReader keeps the fields past the header under the key None
+            raise InputDataError(
+                f"--captions {path}: row {line} has {len(names) + len(record[None])} fields, "
+                f"more than the header's {len(names)}; quote a caption that contains a comma"
+            )
     return pa.table({name: [r.get(name) for r in records] for name in names})
 
 

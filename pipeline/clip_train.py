@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import shutil
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -61,6 +60,7 @@ from pipeline.workspace import (
     Manifest,
     Workspace,
     artifact_id,
+    atomic_path,
     check_name,
     file_sha256,
 )
@@ -105,10 +105,10 @@ def parse_views(views: tuple[str, ...]) -> list[tuple[str, float]]:
     """(view, share of the epochs before it joins) for each VIEW or VIEW@SHARE."""
     out = []
     for text in views:
-        name, _, share = text.partition("@")
+        name, at, share = text.partition("@")
         try:
-            out.append((name, float(share) if share else 0.0))
-        except ValueError:
+            out.append((name, float(share) if at else 0.0))
+        except ValueError:  # an empty or non-numeric share: NaN, which view_problems rejects
             out.append((name, math.nan))
     return out
 
@@ -117,11 +117,16 @@ def view_problems(views: tuple[str, ...]) -> list[str]:
     """What is wrong with a --views list."""
     known = (ALL, *PHRASES)
     parsed = parse_views(views)
-    bad = [
-        f"--views {text}: use one of {', '.join(known)}, each optionally @SHARE in [0, 1)"
-        for text, (name, share) in zip(views, parsed, strict=True)
-        if name not in known or not 0 <= share < 1
-    ]
+    bad = []
+    for text, (name, share) in zip(views, parsed, strict=True):
+        if name not in known:
+            bad.append(f"--views {text}: use one of {', '.join(known)}, each optionally @SHARE")
+        elif not 0 <= share < 1:  # also NaN: an empty or non-numeric share
+            bad.append(f"--views {text}: the SHARE after @ must be a number in [0, 1)")
+    names = [name for name, _ in parsed]
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        bad.append(f"--views names {', '.join(repeated)} more than once")
     if not parsed:
         bad.append("--views must name at least one view")
     elif all(share > 0 for _, share in parsed):
@@ -413,9 +418,8 @@ def _save_state(path: Path, state: dict) -> None:
     import torch
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        torch.save(state, tmp)
 
 
 def fit(

@@ -24,10 +24,6 @@ from pipeline.report import Report, build_report
 from pipeline.sources import SourceSpec
 from pipeline.workspace import Workspace
 from training.config import preset_config
-from training.dcg import train_dcg
-from training.drive import train_drive
-from training.drive_config import drive_config
-from training.evaluate import evaluate
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +101,11 @@ def run_demo(ws: Workspace, *, config: DemoConfig | None = None) -> DemoSummary:
     )
     summary.clip_untrained = embedded.clip_untrained
     summary.ids["embeddings"] = embedded.image_id
+    from training.dcg import train_dcg  # torch loads only when the demo trains
+    from training.drive import train_drive
+    from training.drive_config import drive_config
+    from training.evaluate import evaluate
+
     dcg = train_dcg(
         ws,
         dataset=dataset.dataset_id,
