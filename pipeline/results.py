@@ -176,13 +176,15 @@ class TableSpec:
         return f"move it away and run {self.writer} again"
 
 
+# A re-evaluation replaces the conditions it recomputed (every draw of them) and keeps the rest.
+CONDITION_KEY = ("run_id", "split", "perturbation", "level")
 TABLES = {
     spec.name: spec
     for spec in (
         TableSpec("runs", RUNS_SCHEMA, ("run_id",)),
-        TableSpec("metrics", METRICS_SCHEMA, ("run_id", "split")),
-        TableSpec("predictions", PREDICTIONS_SCHEMA, ("run_id", "split")),
-        TableSpec("concept_topk", CONCEPT_TOPK_SCHEMA, ("run_id", "split")),
+        TableSpec("metrics", METRICS_SCHEMA, CONDITION_KEY),
+        TableSpec("predictions", PREDICTIONS_SCHEMA, CONDITION_KEY),
+        TableSpec("concept_topk", CONCEPT_TOPK_SCHEMA, CONDITION_KEY),
         TableSpec("concepts", CONCEPTS_SCHEMA, ("set_id",)),
         TableSpec(
             "clip_check",

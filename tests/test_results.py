@@ -183,3 +183,24 @@ def test_condition_names():
     assert res.condition_name("clean", 0.0) == "clean"
     assert res.condition_name("p1", 0.08) == "p1:0.08"
     assert res.condition_name("p3", 0.01, 2) == "p3:0.01#2"
+
+
+def test_a_narrower_re_evaluation_keeps_the_conditions_it_did_not_recompute(tmp_path):
+    ws = Workspace(tmp_path)
+    res.replace_rows(ws, "metrics", metric_rows("r1"))
+    again = [
+        row
+        for row in metric_rows("r1", scale=10.0)
+        if (row["perturbation"], row["level"], row["draw"]) in {("p1", 0.03, 0), ("p3", 0.01, 0)}
+    ]
+    res.replace_rows(ws, "metrics", again)
+    rows = res.read_table(ws, "metrics").to_pylist()
+    conditions = {(r["perturbation"], r["level"], r["draw"]) for r in rows}
+    assert conditions == {("clean", 0.0, 0), ("p1", 0.03, 0), ("p1", 0.08, 0), ("p3", 0.01, 0)}
+
+    def key(row):
+        return row["perturbation"], row["level"], row["draw"], row["task"], row["metric"]
+
+    first, second = ({key(r): r["value"] for r in table} for table in (metric_rows("r1"), again))
+    for row in rows:
+        assert row["value"] == second.get(key(row), first[key(row)])
