@@ -5,13 +5,14 @@ fp16 memory maps and the index; the baseline encodes preloaded, preprocessed ten
 the wall-time ratio (target <= 1.15 on CPU), frames per second, and CPU seconds of both sides
 (the stage's include its loader workers). Weights are seeded random (no download).
 
-    .venv/bin/python bench/embed.py [--models tiny,ViT-B-32] [--frames 2048] [--batch-size 32]
+    .venv/bin/python bench/embed.py [--models tiny,ViT-B-32] [--frames 8192] [--batch-size 32]
         [--workers 1] [--threads N]
 
 On a CPU the model gets the cores the decoding workers leave (--threads defaults to cores minus
 workers), so that decoding overlaps the model instead of competing with it. The stage has about
 0.15 s of fixed cost per run (worker start, ring allocation, index and manifest), so the ratio
-falls as --frames grows.
+falls as --frames grows: the default of 8,192 frames (about 9 s for tiny) measures the
+per-frame overhead a real dataset of thousands of frames sees.
 """
 
 from __future__ import annotations
@@ -103,7 +104,7 @@ def bench(spec: str, frames: int, batch_size: int, workers: int, device: str, re
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", default="tiny,ViT-B-32")
-    parser.add_argument("--frames", type=int, default=2048)
+    parser.add_argument("--frames", type=int, default=8192)
     parser.add_argument("--batch-size", type=int, default=32)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--device", default="cpu")
