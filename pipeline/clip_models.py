@@ -19,6 +19,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import socket
 from dataclasses import dataclass, field
 from importlib import metadata, util
@@ -28,6 +29,8 @@ from urllib.parse import urlparse
 
 from pipeline.errors import InputDataError, NotFoundError, OfflineError, UsageError
 from pipeline.workspace import Workspace, canonical_json, file_sha256, write_json_atomic
+
+DEVICE_PATTERN = re.compile(r"auto|cpu|cuda(:\d+)?")
 
 if TYPE_CHECKING:
     import torch
@@ -225,13 +228,16 @@ def resolve_device(device: str) -> torch.device:
     """`auto` is cuda where available, else cpu; asking for a missing cuda is a usage error."""
     import torch
 
+    if not DEVICE_PATTERN.fullmatch(device):
+        raise UsageError(f"--device {device!r}: use auto, cpu, cuda or cuda:N")
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
-        raise UsageError(f"--device {device!r}: use auto, cpu or cuda")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise UsageError(f"--device {device}: no CUDA device here; use --device cpu or auto")
-    return torch.device(device)
+    chosen = torch.device(device)
+    if chosen.index is not None and chosen.index >= torch.cuda.device_count():
+        raise UsageError(f"--device {device}: this machine has {torch.cuda.device_count()} GPU(s)")
+    return chosen
 
 
 def _sha(obj: Any) -> str:

@@ -50,6 +50,8 @@ def write_split(data_dir: Path, split: str, tables: Iterable[pa.Table]) -> list[
     `-of-N` names once N is known.
     """
     data_dir.mkdir(parents=True, exist_ok=True)
+    for stale in [*data_dir.glob(f".{split}-*.partial"), *data_dir.glob(f"{split}-*-of-*.parquet")]:
+        stale.unlink()  # left by an interrupted finalize; this call rewrites the whole split
     shards: list[dict] = []
     writer = None
     pending: list[pa.Table] = []

@@ -104,6 +104,10 @@ def resolve_source(ws: Workspace, spec: SourceSpec) -> ResolvedSource:
     """List the segments of a source (downloading or generating them first where needed)."""
     if spec.kind not in SOURCES:
         raise UsageError(f"--source must be one of {', '.join(SOURCES)}, got {spec.kind!r}")
+    if spec.path is not None and spec.kind in ("hub", "synthetic"):
+        raise UsageError(
+            f"--path is for --source zip or dir; --source {spec.kind} does not read one"
+        )
     if spec.kind == "zip":
         if spec.path is None:
             raise UsageError("--source zip needs a path: --source zip --path Chunk_1.zip")

@@ -114,3 +114,26 @@ def test_local_dir_and_workspace_clip_artefacts_load_the_same_model(tiny, tmp_pa
     assert torch.allclose(_texts(load_clip(source)), _texts(tiny))
     config = json.loads((folder / clip_models.OPEN_CLIP_CONFIG).read_text())
     assert config["model_cfg"]["embed_dim"] == tiny.source.model_cfg["embed_dim"]
+
+
+@pytest.mark.parametrize(
+    ("device", "needle"),
+    [("tpu", "use auto, cpu, cuda or cuda:N"), ("cuda:abc", "use auto, cpu, cuda or cuda:N")],
+)
+def test_a_device_that_is_not_a_device_is_a_usage_error(device, needle):
+    with pytest.raises(UsageError, match=needle):
+        clip_models.resolve_device(device)
+
+
+def test_every_stage_takes_the_same_device_forms(monkeypatch):
+    from training.config import DCGConfig
+
+    assert clip_models.resolve_device("cpu") == torch.device("cpu")
+    DCGConfig(device="cuda:1").validate()
+    with pytest.raises(UsageError, match="cuda:N"):
+        DCGConfig(device="cuda:x").validate()
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    with pytest.raises(UsageError, match="has 1 GPU"):
+        clip_models.resolve_device("cuda:1")
+    assert clip_models.resolve_device("cuda:0") == torch.device("cuda:0")

@@ -308,3 +308,22 @@ def test_a_bad_name_is_refused_before_any_work(raw_tree, tmp_path, name):
     with pytest.raises(UsageError, match="bad name"):
         prepare(ws, source=source, config=SMALL, name=name)
     assert not ws.kind_dir(fmt.KIND).exists() or not list(ws.kind_dir(fmt.KIND).iterdir())
+
+
+@pytest.mark.parametrize("kind", ["hub", "synthetic"])
+def test_a_path_that_the_source_would_ignore_is_refused(tmp_path, kind):
+    source = SourceSpec(kind=kind, path=tmp_path / "missing")
+    with pytest.raises(UsageError, match=f"--source {kind} does not read one"):
+        prepare(Workspace(tmp_path / "ws"), source=source, config=SMALL)
+
+
+def test_a_rewritten_split_drops_the_shards_of_an_interrupted_finalize(tmp_path):
+    from pipeline.shards import write_split
+
+    data = tmp_path / fmt.DATA_DIR
+    data.mkdir()
+    for stale in (".train-00003.partial", "train-00002-of-00003.parquet"):
+        (data / stale).write_bytes(b"torn")
+    (data / "test-00000-of-00001.parquet").write_bytes(b"other split")
+    assert write_split(data, "train", []) == []
+    assert sorted(p.name for p in data.iterdir()) == ["test-00000-of-00001.parquet"]

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
 
+from pipeline.clip_models import DEVICE_PATTERN
 from pipeline.errors import UsageError
 
 TASKS = {"angle": ("angle",), "distance": ("distance",), "multitask": ("angle", "distance")}
 TELEMETRY = ("previous", "none")
 ATTENTION = ("auto", "causal", "bidirectional")
-DEVICES = ("auto", "cpu", "cuda")
 # Settings that change where or how fast a run goes, not what it computes: kept out of the run id.
 RUNTIME_FIELDS = ("device", "num_threads")
 
@@ -83,7 +83,10 @@ class DCGConfig:
                 f"--telemetry must be previous or none, not {self.telemetry!r}",
             ),
             (self.attention in ATTENTION, f"--attention must be one of {', '.join(ATTENTION)}"),
-            (self.device in DEVICES, f"--device must be one of {', '.join(DEVICES)}"),
+            (
+                bool(DEVICE_PATTERN.fullmatch(self.device)),
+                f"--device must be auto, cpu, cuda or cuda:N, not {self.device!r}",
+            ),
             (self.window >= 2 and self.window % 2 == 0, "--window must be an even number >= 2"),
             (self.heads >= 1 and self.layers >= 1, "--heads and --layers must be >= 1"),
             (self.d_model is None or self.d_model >= 1, "--d-model must be >= 1"),
