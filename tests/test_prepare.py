@@ -211,6 +211,13 @@ def test_truncated_zip_and_non_comma_folder_are_one_line_errors(prepared, tmp_pa
     assert out.exit_code == InputDataError.exit_code and "not a Comma2k19 tree" in out.output
 
 
+def prepare_with_options(workspace: Path, *args: str):
+    """`pipeline prepare --source dir --path . ARGS` through the CLI, for option checks."""
+    return runner.invoke(
+        app, ["-w", str(workspace), "prepare", "--source", "dir", "--path", ".", *args]
+    )
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -224,9 +231,7 @@ def test_truncated_zip_and_non_comma_folder_are_one_line_errors(prepared, tmp_pa
     ],
 )
 def test_bad_options_are_one_line_usage_errors(tmp_path, args, message):
-    out = runner.invoke(
-        app, ["-w", str(tmp_path), "prepare", "--source", "dir", "--path", ".", *args]
-    )
+    out = prepare_with_options(tmp_path, *args)
     assert out.exit_code == 2, out.output
     assert message in out.output and "Traceback" not in out.output
 

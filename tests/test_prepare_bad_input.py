@@ -14,10 +14,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from typer.testing import CliRunner
 
 from pipeline import dataset_format as fmt
-from pipeline.cli import app
 from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import discover_dir, discover_dir_with_duplicates, discover_zip
 from pipeline.errors import UsageError
@@ -27,11 +25,11 @@ from pipeline.sources import FINGERPRINT_EDGE_BYTES, SourceSpec, dir_fingerprint
 from pipeline.synthetic import save_array
 from pipeline.workspace import Workspace
 from tests import factories
+from tests.test_prepare import prepare_with_options
 
 SMALL = PrepareConfig(
     segment_steps=16, min_steps=4, max_no_lead_share=1.0, split_fractions=(1.0, 0.0, 0.0)
 )
-runner = CliRunner()
 
 
 def _clone(segment_dir: Path, root: Path, k: int, chunk: int = 1) -> Path:
@@ -198,9 +196,7 @@ FLOAT_OPTIONS = [
     ],
 )
 def test_non_finite_float_options_are_usage_errors(tmp_path, args, option):
-    out = runner.invoke(
-        app, ["-w", str(tmp_path), "prepare", "--source", "dir", "--path", ".", *args]
-    )
+    out = prepare_with_options(tmp_path, *args)
     assert out.exit_code == 2, out.output
     assert f"{option} must be a finite number" in out.output
     assert "Traceback" not in out.output

@@ -3,15 +3,31 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
+from typing import TYPE_CHECKING
 
 from pipeline.clip_models import DEVICE_PATTERN
 from pipeline.errors import UsageError
+
+if TYPE_CHECKING:
+    from training.drive_config import DriveConfig
 
 TASKS = {"angle": ("angle",), "distance": ("distance",), "multitask": ("angle", "distance")}
 TELEMETRY = ("previous", "none")
 ATTENTION = ("auto", "causal", "bidirectional")
 # Settings that change where or how fast a run goes, not what it computes: kept out of the run id.
 RUNTIME_FIELDS = ("device", "num_threads")
+
+
+def optimiser_checks(config: DCGConfig | DriveConfig) -> list[tuple[bool, str]]:
+    """(ok, message) for the settings DCG and DRIVE share: lr, decay, batch, epochs, threads."""
+    return [
+        (config.lr > 0 and config.weight_decay >= 0, "--lr must be > 0 and --weight-decay >= 0"),
+        (config.batch_size >= 1 and config.epochs >= 1, "--batch-size and --epochs must be >= 1"),
+        (
+            config.num_threads is None or config.num_threads >= 1,
+            f"--threads must be >= 1, not {config.num_threads}",
+        ),
+    ]
 
 
 @dataclass(frozen=True)
@@ -92,13 +108,8 @@ class DCGConfig:
             (self.d_model is None or self.d_model >= 1, "--d-model must be >= 1"),
             (self.ffn >= 1 and self.head_hidden >= 1, "--ffn and the head width must be >= 1"),
             (0 <= self.dropout < 1 and 0 <= self.head_dropout < 1, "dropout must be in [0, 1)"),
-            (self.lr > 0 and self.weight_decay >= 0, "--lr must be > 0 and --weight-decay >= 0"),
-            (self.batch_size >= 1 and self.epochs >= 1, "--batch-size and --epochs must be >= 1"),
+            *optimiser_checks(self),
             (self.max_steps >= 1, "max_steps must be >= 1"),
-            (
-                self.num_threads is None or self.num_threads >= 1,
-                f"--threads must be >= 1, not {self.num_threads}",
-            ),
             (self.angle_weight >= 0 and self.distance_weight >= 0, "loss weights must be >= 0"),
         ]
         for ok, message in checks:

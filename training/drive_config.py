@@ -5,12 +5,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 
 from pipeline.errors import UsageError
+from training.config import RUNTIME_FIELDS, optimiser_checks
 from training.drive_losses import DIVERGENCES, LOSS_NAMES
 from training.pgd import PGDConfig
 
 NO_LOSSES = "none"
-# Settings that change where or how fast a run goes, not what it computes: kept out of the id.
-RUNTIME_FIELDS = ("device", "num_threads")
 LAMBDAS = {"ci": "lambda_ci", "si": "lambda_si", "co": "lambda_co", "so": "lambda_so"}
 
 
@@ -94,12 +93,7 @@ class DriveConfig:
             (min(self.k1, self.k2) >= 1, f"--k1 and --k2 must be >= 1, not {self.k1}, {self.k2}"),
             (all(self.weight(t) >= 0 for t in LOSS_NAMES), "the lambdas must be >= 0"),
             (self.adapter_hidden >= 0, "--adapter-hidden must be >= 0 (0: no adapter)"),
-            (self.lr > 0 and self.weight_decay >= 0, "--lr must be > 0 and --weight-decay >= 0"),
-            (self.batch_size >= 1 and self.epochs >= 1, "--batch-size and --epochs must be >= 1"),
-            (
-                self.num_threads is None or self.num_threads >= 1,
-                f"--threads must be >= 1, not {self.num_threads}",
-            ),
+            *optimiser_checks(self),
             (
                 not self.finetune_clip or self.pgd_space == "pixel",
                 "--finetune-clip needs --pgd-space pixel (embedding space never runs CLIP)",
