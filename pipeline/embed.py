@@ -313,7 +313,7 @@ def _embed_shard(
         sigmas,
         clip.preprocess,
     )
-    batches = frame_batches(dataset, ring, batch_size=ring.batch_size, workers=workers)
+    batches = frame_batches(dataset, ring, workers=workers)
     keys = (None, *sigmas)
     invalid: dict[int, str] = {}
     start = 0

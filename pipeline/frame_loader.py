@@ -78,18 +78,17 @@ class RingBatches:
     each tensor would travel back through its own shared-memory file descriptor.
     """
 
-    def __init__(self, frames: Sequence[dict[str, Any]], ring: FrameRing, batch_size: int):
+    def __init__(self, frames: Sequence[dict[str, Any]], ring: FrameRing):
         self.frames = frames
         self.ring = ring
-        self.batch_size = batch_size
 
     def __len__(self) -> int:
-        return -(-len(self.frames) // self.batch_size)
+        return -(-len(self.frames) // self.ring.batch_size)
 
     def __getitem__(self, batch: int) -> dict[str, Any]:
         slot = batch % self.ring.slots
-        start = batch * self.batch_size
-        rows = range(start, min(len(self.frames), start + self.batch_size))
+        start = batch * self.ring.batch_size
+        rows = range(start, min(len(self.frames), start + self.ring.batch_size))
         clean = self.ring.clean[slot, : len(rows)]
         noisy = self.ring.noisy[slot, : len(rows)]
         valid = []
@@ -110,15 +109,15 @@ def ring_slots(workers: int) -> int:
 
 
 def frame_batches(
-    frames: Sequence[dict[str, Any]], ring: FrameRing, *, batch_size: int, workers: int
+    frames: Sequence[dict[str, Any]], ring: FrameRing, *, workers: int
 ) -> torch.utils.data.DataLoader:
-    """Batches of the frames through the ring, decoded by `workers` processes (0: in-process)."""
+    """Batches of the ring's size through the ring, decoded by `workers` processes (0: here)."""
     import torch
 
     if ring.slots < ring_slots(workers):
         raise ValueError(f"a ring of {ring.slots} slots is too small for {workers} workers")
     return torch.utils.data.DataLoader(
-        RingBatches(frames, ring, batch_size),
+        RingBatches(frames, ring),
         batch_size=None,
         num_workers=workers,
         prefetch_factor=PREFETCH if workers else None,

@@ -45,7 +45,7 @@ def ring(workers: int, standardised: bool, batch_size: int = 4):
 def test_a_slot_is_not_refilled_while_the_caller_still_reads_it(workers):
     buffers = ring(workers, standardised=False)
     rows = 0
-    for item in frame_batches(FRAMES, buffers, batch_size=4, workers=workers):
+    for item in frame_batches(FRAMES, buffers, workers=workers):
         time.sleep(0.02)  # every worker runs as far ahead as the loader lets it
         count = len(item["valid"])
         expected = torch.stack([FRAMES[rows + j]["clean"] for j in range(count)])
@@ -59,7 +59,7 @@ def test_a_slot_is_not_refilled_while_the_caller_still_reads_it(workers):
 
 def test_standardised_slots_hold_the_models_normalised_pixels():
     buffers = ring(1, standardised=True, batch_size=5)
-    for batch, item in enumerate(frame_batches(FRAMES[:10], buffers, batch_size=5, workers=1)):
+    for batch, item in enumerate(frame_batches(FRAMES[:10], buffers, workers=1)):
         assert item["slot"] == batch % buffers.slots
         start = 5 * batch
         clean = torch.stack([f["clean"] for f in FRAMES[start : start + 5]])
@@ -74,7 +74,7 @@ def test_a_ring_smaller_than_the_loaders_lookahead_is_refused():
         slots=PREFETCH * 2, batch_size=4, sigmas=0, preprocess=PREPROCESS, standardised=True
     )
     with pytest.raises(ValueError, match="too small"):
-        frame_batches(FRAMES, small, batch_size=4, workers=2)
+        frame_batches(FRAMES, small, workers=2)
 
 
 def test_shared_memory_exhaustion_says_what_to_lower(monkeypatch):
