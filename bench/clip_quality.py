@@ -19,11 +19,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.clip_check import CheckResult, check_clip
-from pipeline.clip_models import TINY
-from pipeline.clip_train import train_clip
+from pipeline.clip.check import CheckResult, check_clip
+from pipeline.clip.models import TINY
+from pipeline.clip.train import train_clip
+from pipeline.core.workspace import Workspace
 from pipeline.demo import prepare_scenes
-from pipeline.workspace import Workspace
 
 SECONDS = 4.0
 TRAIN_SPLITS = (0.85, 0.15, 0.0)

@@ -29,10 +29,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline import dataset_format as fmt
-from pipeline.clip_models import ClipModel, load_clip
-from pipeline.embed import FrameDataset, embed_images
-from pipeline.workspace import Workspace
+from pipeline.clip.models import ClipModel, load_clip
+from pipeline.core.workspace import Workspace
+from pipeline.embed.stage import FrameDataset, embed_images
+from pipeline.prepare import format as fmt
 from tests.dataset_factory import make_dataset
 
 

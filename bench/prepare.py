@@ -23,11 +23,11 @@ from pathlib import Path
 import av
 
 from pipeline.comma2k19.segment import discover_dir
-from pipeline.prepare import prepare
-from pipeline.prepare_segment import PrepareConfig
-from pipeline.sources import SourceSpec
-from pipeline.synthetic import generate_synthetic
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
+from pipeline.prepare.segment import PrepareConfig
+from pipeline.prepare.sources import SourceSpec
+from pipeline.prepare.stage import prepare
+from pipeline.synthetic.generate import generate_synthetic
 
 
 def bare_decode(video: str) -> int:

@@ -23,14 +23,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline import dataset_format as fmt
-from pipeline.clip_models import ClipModel, load_clip
-from pipeline.embed import embed
-from pipeline.workspace import Workspace
+from pipeline.clip.models import ClipModel, load_clip
+from pipeline.core.workspace import Workspace
+from pipeline.embed.stage import embed
+from pipeline.prepare import format as fmt
 from tests.dataset_factory import make_dataset
-from training.config import preset_config
 from training.data import Batch, SplitData, batches, epoch_order
-from training.dcg import build_model, load_data, model_spec
+from training.dcg.config import preset_config
+from training.dcg.train import build_model, load_data, model_spec
 from training.inputs import TRAIN, resolve_inputs, text_embeddings
 from training.loop import supervised_loss, train_epoch
 from training.losses import weighted_sum

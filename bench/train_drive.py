@@ -21,14 +21,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
 from tests.test_train_data import toy_workspace
-from training.config import preset_config
 from training.data import epoch_order
-from training.dcg import load_data, load_trained, train_dcg
-from training.drive import DriveLoss, EpochMetrics, build_student, resolve_teacher
-from training.drive_config import drive_config
-from training.drive_views import EmbeddingView
+from training.dcg.config import preset_config
+from training.dcg.train import load_data, load_trained, train_dcg
+from training.drive.config import drive_config
+from training.drive.train import DriveLoss, EpochMetrics, build_student, resolve_teacher
+from training.drive.views import EmbeddingView
 from training.inputs import TRAIN, VALIDATION
 from training.loop import supervised_loss, train_epoch, validation_metrics
 

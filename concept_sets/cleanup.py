@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from concept_sets.layout import MAX_CHARS, NEAR_DUPLICATE_OVERLAP
 from concept_sets.text import normalise, token_overlap
-from pipeline.errors import UsageError
+from pipeline.core.errors import UsageError
 
 Similarity = Callable[[str, str], float]
 

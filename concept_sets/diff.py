@@ -6,7 +6,7 @@ import difflib
 from dataclasses import dataclass, field
 
 from concept_sets.registry import load_set
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 from concept_sets.layout import OP_IMPORT
 from concept_sets.reading import read_statements_file
 from concept_sets.registry import PublishedSet, load_set, publish_set
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
 
 
 @dataclass(frozen=True)

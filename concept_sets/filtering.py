@@ -7,8 +7,8 @@ from dataclasses import dataclass
 from concept_sets.cleanup import Similarity, clean_statements
 from concept_sets.layout import MAX_CHARS, NEAR_DUPLICATE_OVERLAP, OP_FILTER
 from concept_sets.registry import PublishedSet, check_name, load_set, publish_set
-from pipeline.errors import InputDataError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import InputDataError
+from pipeline.core.workspace import Workspace
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,7 @@ def clip_cosine(ws: Workspace, clip: str, statements: list[str]) -> Similarity:
     """Cosine of two statements' text embeddings under a CLIP (any spec `pipeline embed` takes)."""
     import torch
 
-    from pipeline.clip_models import load_clip
+    from pipeline.clip.models import load_clip
 
     model = load_clip(clip, ws=ws)
     cache: dict[str, torch.Tensor] = {}

@@ -27,8 +27,8 @@ from concept_sets.layout import (
 from concept_sets.llm import DEFAULT_KEY_ENV, ask_llm
 from concept_sets.registry import PublishedSet, check_name, publish_set
 from concept_sets.seeding import permutation
-from pipeline.errors import InputDataError, UsageError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import InputDataError, UsageError
+from pipeline.core.workspace import Workspace
 
 DEFAULT_COUNT = 100
 ARTICLE_RE = re.compile(r"\b([Aa]) (?=[aeiouAEIOU])")

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from concept_sets.layout import TEMPLATE
 from concept_sets.text import TEMPLATE_RE
-from pipeline.errors import InputDataError, OfflineError, UsageError
+from pipeline.core.errors import InputDataError, OfflineError, UsageError
 
 log = logging.getLogger(__name__)
 

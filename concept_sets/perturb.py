@@ -25,8 +25,8 @@ from concept_sets.seeding import permutation, pick, seeded
 from concept_sets.synonyms import Synonym, SynonymFinder
 from concept_sets.text import template_end
 from concept_sets.wordnet import data_digest, load_wordnet, locate_wordnet
-from pipeline.errors import InputDataError, UsageError
-from pipeline.workspace import Workspace, artifact_id, check_name
+from pipeline.core.errors import InputDataError, UsageError
+from pipeline.core.workspace import Workspace, artifact_id, check_name
 
 log = logging.getLogger(__name__)
 

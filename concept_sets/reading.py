@@ -14,7 +14,7 @@ from pathlib import Path
 
 from concept_sets.layout import MAX_CHARS
 from concept_sets.text import normalise
-from pipeline.errors import InputDataError, NotFoundError
+from pipeline.core.errors import InputDataError, NotFoundError
 
 log = logging.getLogger(__name__)
 BOM = "\ufeff"

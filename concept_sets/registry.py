@@ -33,9 +33,9 @@ from concept_sets.layout import (
 )
 from concept_sets.reading import has_control_characters, parse_statements
 from concept_sets.text import normalise
-from pipeline import workspace
-from pipeline.errors import InputDataError, UsageError
-from pipeline.workspace import Manifest, Workspace, artifact_id, canonical_json
+from pipeline.core import workspace
+from pipeline.core.errors import InputDataError, UsageError
+from pipeline.core.workspace import Manifest, Workspace, artifact_id, canonical_json
 
 log = logging.getLogger(__name__)
 

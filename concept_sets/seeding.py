@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import random
 
-from pipeline.workspace import canonical_json
+from pipeline.core.workspace import canonical_json
 
 
 def seeded(seed: int, *parts: object) -> random.Random:

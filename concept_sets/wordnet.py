@@ -29,7 +29,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.errors import DependencyError
+from pipeline.core.errors import DependencyError
 
 log = logging.getLogger(__name__)
 

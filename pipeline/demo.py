@@ -14,16 +14,16 @@ from dataclasses import dataclass, field
 
 from concept_sets.perturb import perturb_sets
 from concept_sets.registry import resolve_set
-from pipeline.clip_check import CheckResult, check_clip
-from pipeline.clip_train import ClipTrainResult, TrainConfig, train_clip
-from pipeline.embed import embed
-from pipeline.prepare import PrepareResult, prepare
-from pipeline.prepare_segment import PrepareConfig
-from pipeline.query import format_result, run_query
-from pipeline.report import Report, build_report
-from pipeline.sources import SourceSpec
-from pipeline.workspace import Workspace
-from training.config import preset_config
+from pipeline.clip.check import CheckResult, check_clip
+from pipeline.clip.train import ClipTrainResult, TrainConfig, train_clip
+from pipeline.core.workspace import Workspace
+from pipeline.embed.stage import embed
+from pipeline.prepare.segment import PrepareConfig
+from pipeline.prepare.sources import SourceSpec
+from pipeline.prepare.stage import PrepareResult, prepare
+from pipeline.results.query import format_result, run_query
+from pipeline.results.report import Report, build_report
+from training.dcg.config import preset_config
 
 log = logging.getLogger(__name__)
 
@@ -101,10 +101,10 @@ def run_demo(ws: Workspace, *, config: DemoConfig | None = None) -> DemoSummary:
     )
     summary.clip_untrained = embedded.clip_untrained
     summary.ids["embeddings"] = embedded.image_id
-    from training.dcg import train_dcg  # torch loads only when the demo trains
-    from training.drive import train_drive
-    from training.drive_config import drive_config
-    from training.evaluate import evaluate
+    from training.dcg.train import train_dcg  # torch loads only when the demo trains
+    from training.drive.config import drive_config
+    from training.drive.train import train_drive
+    from training.evaluate.stage import evaluate
 
     dcg = train_dcg(
         ws,

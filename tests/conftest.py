@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
 from tests.factories import make_raw_tree
 
 

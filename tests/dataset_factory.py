@@ -1,6 +1,6 @@
 """A small, honest stand-in for `pipeline prepare`'s output: a published "dataset" artefact.
 
-Shards follow pipeline/dataset_format.py (FRAME_SCHEMA, shard names, rows ordered by segment
+Shards follow pipeline/prepare/format.py (FRAME_SCHEMA, shard names, rows ordered by segment
 then frame), with synthetic 224x224 JPEG frames, a couple of segments per split and
 meta/info.json. Used by the embed tests and bench/embed.py, which need a dataset in seconds.
 """
@@ -15,8 +15,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline import dataset_format as fmt
-from pipeline.workspace import Workspace, artifact_id, write_json_atomic
+from pipeline.core.workspace import Workspace, artifact_id, write_json_atomic
+from pipeline.prepare import format as fmt
 
 FRAME_SIZE = 224
 CORRUPT_JPEG = b"\xff\xd8\xff\xe0 this is not a jpeg"

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pipeline.align import check_signal, frame_grid, interpolate_signal, select_lead
 from pipeline.comma2k19.segment import SegmentDataError
+from pipeline.prepare.align import check_signal, frame_grid, interpolate_signal, select_lead
 
 
 def test_grid_takes_nearest_frame_by_time_not_index():

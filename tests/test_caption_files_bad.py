@@ -10,12 +10,12 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from pipeline import dataset_format as fmt
-from pipeline.captions import load_caption_file
 from pipeline.cli import app
-from pipeline.clip_train import parse_views, view_problems
-from pipeline.errors import InputDataError, UsageError
-from pipeline.workspace import Workspace
+from pipeline.clip.captions import load_caption_file
+from pipeline.clip.train import parse_views, view_problems
+from pipeline.core.errors import InputDataError, UsageError
+from pipeline.core.workspace import Workspace
+from pipeline.prepare import format as fmt
 from tests.dataset_factory import make_dataset
 
 HEADER = "segment_id,frame_index,caption\n"

@@ -11,7 +11,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from concept_sets.scene_terms import scene_terms, statement_values
-from pipeline.captions import (
+from pipeline.clip.captions import (
     PHRASES,
     SUBJECTS,
     TEMPLATE,
@@ -21,7 +21,7 @@ from pipeline.captions import (
     load_caption_file,
     scene_caption,
 )
-from pipeline.errors import InputDataError, NotFoundError, UsageError
+from pipeline.core.errors import InputDataError, NotFoundError, UsageError
 
 SCENE = {
     "time_of_day": "night",

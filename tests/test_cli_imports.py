@@ -6,7 +6,13 @@ import json
 import subprocess
 import sys
 
-HEAVY = ("torch", "open_clip", "training.dcg", "training.drive", "training.evaluate")
+HEAVY = (
+    "torch",
+    "open_clip",
+    "training.dcg.train",
+    "training.drive.train",
+    "training.evaluate.stage",
+)
 PROBE = f"""
 import json, sys
 from pipeline.cli import app

@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.clip_check import (
+from pipeline.clip.check import (
     HEADLINE,
     AttributeRow,
     CheckResult,
@@ -23,11 +23,11 @@ from pipeline.clip_check import (
     score_attributes,
     store_results,
 )
-from pipeline.clip_train import TrainConfig, train_clip
-from pipeline.errors import InputDataError, NotFoundError, UsageError
-from pipeline.query import run_query
-from pipeline.results import table_path
-from pipeline.workspace import Workspace
+from pipeline.clip.train import TrainConfig, train_clip
+from pipeline.core.errors import InputDataError, NotFoundError, UsageError
+from pipeline.core.workspace import Workspace
+from pipeline.results.query import run_query
+from pipeline.results.tables import table_path
 from tests.dataset_factory import make_dataset
 from tests.test_clip_train import make_scene_dataset
 
@@ -150,7 +150,7 @@ def test_bad_input(tmp_path: Path, caplog: pytest.LogCaptureFixture):
     with pytest.raises(InputDataError, match="no scene attributes"):
         check_clip(ws, dataset=plain, device="cpu")
     scened = make_scene_dataset(ws, frames_per_segment=2, segments_per_split=1)
-    with caplog.at_level(logging.WARNING, logger="pipeline.clip_check"):
+    with caplog.at_level(logging.WARNING, logger="pipeline.clip.check"):
         thin = check_clip(ws, dataset=scened, device="cpu")
     left = next(r for r in thin.rows if (r.attribute, r.value) == ("curve", "left"))
     assert (left.pos_routes, left.neg_routes) == (1, 1)

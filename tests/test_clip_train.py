@@ -14,15 +14,15 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from pipeline import clip_train
-from pipeline import dataset_format as fmt
-from pipeline.captions import FrameCaptions
 from pipeline.cli import app
-from pipeline.clip_models import load_clip, resolve_clip
-from pipeline.clip_train import TrainConfig, train_clip, warmup_cosine
-from pipeline.embed import embed, load_text_embeddings
-from pipeline.errors import InputDataError, NotFoundError, UsageError
-from pipeline.workspace import Workspace, artifact_id
+from pipeline.clip import train as clip_train
+from pipeline.clip.captions import FrameCaptions
+from pipeline.clip.models import load_clip, resolve_clip
+from pipeline.clip.train import TrainConfig, train_clip, warmup_cosine
+from pipeline.core.errors import InputDataError, NotFoundError, UsageError
+from pipeline.core.workspace import Workspace, artifact_id
+from pipeline.embed.stage import embed, load_text_embeddings
+from pipeline.prepare import format as fmt
 from tests.dataset_factory import make_dataset
 
 runner = CliRunner()

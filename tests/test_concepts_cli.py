@@ -7,8 +7,8 @@ from typer.testing import CliRunner
 from concept_sets.layout import KIND
 from concept_sets.registry import load_statements, register_base_sets
 from pipeline.cli import app
-from pipeline.errors import InputDataError, NotFoundError, UsageError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import InputDataError, NotFoundError, UsageError
+from pipeline.core.workspace import Workspace
 
 
 @pytest.fixture

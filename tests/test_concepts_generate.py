@@ -11,8 +11,8 @@ from concept_sets.generate import generate_set
 from concept_sets.layout import KIND, TEMPLATE
 from concept_sets.llm import as_statement, completions_url
 from concept_sets.registry import load_set
-from pipeline.errors import InputDataError, OfflineError, UsageError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import InputDataError, OfflineError, UsageError
+from pipeline.core.workspace import Workspace
 
 LLM_REPLY = "\n".join(
     [

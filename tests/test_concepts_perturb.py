@@ -13,8 +13,8 @@ from concept_sets.registry import load_set, load_statements, publish_set
 from concept_sets.synonyms import SynonymFinder
 from concept_sets.text import PROTECTED_WORDS
 from pipeline.cli import app
-from pipeline.errors import DependencyError, InputDataError, UsageError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import DependencyError, InputDataError, UsageError
+from pipeline.core.workspace import Workspace
 
 ID_RE = re.compile(r"^concepts ([0-9a-f]{16})  rate", re.M)
 

@@ -10,8 +10,8 @@ from concept_sets.exchange import export_set, import_set
 from concept_sets.filtering import filter_set
 from concept_sets.layout import KIND, MAX_CHARS, STATEMENTS_FILE
 from concept_sets.registry import list_sets, load_set, publish_set, set_id, statements_sha256
-from pipeline.errors import InputDataError, NotFoundError, UsageError
-from pipeline.workspace import Workspace, artifact_id
+from pipeline.core.errors import InputDataError, NotFoundError, UsageError
+from pipeline.core.workspace import Workspace, artifact_id
 
 STATEMENTS = ["a photo of a car", "a photo of fog", "a photo of a truck at night"]
 
@@ -169,7 +169,7 @@ def test_filter_rejects_bad_limits(ws):
 def test_filter_can_judge_near_duplicates_by_clip_text_cosine(ws):
     import torch
 
-    from pipeline.clip_models import load_clip
+    from pipeline.clip.models import load_clip
 
     statements = ["a photo of fog", "a photo of a red truck", "a photo of heavy rain at night"]
     with torch.inference_mode():

@@ -17,17 +17,17 @@ import pytest
 from typer.testing import CliRunner
 
 from concept_sets.perturb import perturb_sets
-from pipeline import embed
-from pipeline import results as res
 from pipeline.cli import app
-from pipeline.errors import InputDataError, NotFoundError, UsageError
-from pipeline.workspace import ALIASES, MANIFEST, Workspace, check_name
+from pipeline.core.errors import InputDataError, NotFoundError, UsageError
+from pipeline.core.workspace import ALIASES, MANIFEST, Workspace, check_name
+from pipeline.embed import stage as embed
+from pipeline.results import tables as res
 from tests.test_train_data import Toy, toy_workspace
 from training import runs
-from training.config import preset_config
-from training.dcg import train_dcg
-from training.drive_config import drive_config
-from training.evaluate import EvalGrid, evaluate_run
+from training.dcg.config import preset_config
+from training.dcg.train import train_dcg
+from training.drive.config import drive_config
+from training.evaluate.stage import EvalGrid, evaluate_run
 
 runner = CliRunner()
 SMALL = {"train": 4, "validation": 2, "test": 2}

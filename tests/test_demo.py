@@ -5,7 +5,7 @@ import json
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
 
 SMALL_CLIP = ["--scene-segments", "12", "--clip-epochs", "1"]
 

@@ -11,20 +11,20 @@ import torch
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.errors import NotFoundError, UsageError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import NotFoundError, UsageError
+from pipeline.core.workspace import Workspace
 from tests.test_train_data import TOY_CONCEPTS, Toy, toy_workspace
 from training import loop, runs
 from training.checkpoints import load_checkpoint, model_from_checkpoint
-from training.config import preset_config
 from training.data import batches
-from training.dcg import load_data, load_trained, train_dcg
-from training.drive import build_student, train_drive
-from training.drive_config import drive_config, parse_losses
-from training.drive_losses import divergence, topk_l1, topk_overlap
+from training.dcg.config import preset_config
+from training.dcg.train import load_data, load_trained, train_dcg
+from training.drive.config import drive_config, parse_losses
+from training.drive.losses import divergence, topk_l1, topk_overlap
+from training.drive.pgd import random_start
+from training.drive.train import build_student, train_drive
 from training.inputs import TRAIN, VALIDATION
 from training.loop import fit
-from training.pgd import random_start
 
 DCG_TINY = dict(d_model=16, ffn=32, heads=2, head_hidden=16, layers=2, epochs=3, lr=3e-3)
 DRIVE_TINY = dict(k1=3, k2=3, adapter_hidden=8, epochs=2, lr=1e-3, pgd_steps=2)

@@ -7,17 +7,17 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import torch
 
-from pipeline.clip_models import load_clip
-from pipeline.embed import embed
-from pipeline.workspace import Workspace
+from pipeline.clip.models import load_clip
+from pipeline.core.workspace import Workspace
+from pipeline.embed.stage import embed
 from tests.dataset_factory import make_dataset
 from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
 from training import runs
 from training.checkpoints import load_checkpoint
-from training.config import preset_config
-from training.dcg import train_dcg
-from training.drive import CLIP_TOWER, train_drive
-from training.drive_config import drive_config
+from training.dcg.config import preset_config
+from training.dcg.train import train_dcg
+from training.drive.config import drive_config
+from training.drive.train import CLIP_TOWER, train_drive
 
 FRAMES = {"train": 8, "validation": 4, "test": 2}
 

@@ -14,11 +14,12 @@ from typer.testing import CliRunner
 from concept_sets.layout import KIND as CONCEPTS_KIND
 from concept_sets.layout import STATEMENTS_FILE
 from concept_sets.registry import load_statements, resolve_set, statements_sha256
-from pipeline import dataset_format as fmt
-from pipeline import embed as embed_module
 from pipeline.cli import app
-from pipeline.clip_models import load_clip
-from pipeline.embed import (
+from pipeline.clip.models import load_clip
+from pipeline.core.errors import InputDataError, PipelineError
+from pipeline.core.workspace import Workspace
+from pipeline.embed import stage as embed_module
+from pipeline.embed.stage import (
     JPEG_UNDECODABLE,
     FrameDataset,
     embed,
@@ -31,8 +32,7 @@ from pipeline.embed import (
     resolve_image_cache,
     text_cache_for,
 )
-from pipeline.errors import InputDataError, PipelineError
-from pipeline.workspace import Workspace
+from pipeline.prepare import format as fmt
 from tests.dataset_factory import make_dataset
 
 SIGMAS = (0.03, 0.3)
@@ -253,7 +253,7 @@ def test_bad_input_is_a_one_line_error(tmp_path, monkeypatch, extra, code, needl
     ws = Workspace(tmp_path / "ws")
     make_dataset(ws, frames_per_split=2)
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setattr("pipeline.clip_models._cached_tag_file", lambda cfg: None)
+    monkeypatch.setattr("pipeline.clip.models._cached_tag_file", lambda cfg: None)
     checkpoint = tmp_path / "not-clip.pt"
     torch.save({"fc.weight": torch.zeros(2, 2)}, checkpoint)
     replace = {"NONCLIP": str(checkpoint)}

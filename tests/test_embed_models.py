@@ -7,10 +7,10 @@ import json
 import pytest
 import torch
 
-from pipeline import clip_models
-from pipeline.clip_models import load_clip, resolve_clip, save_clip_dir
-from pipeline.errors import InputDataError, OfflineError, UsageError
-from pipeline.workspace import Workspace
+from pipeline.clip import models as clip_models
+from pipeline.clip.models import load_clip, resolve_clip, save_clip_dir
+from pipeline.core.errors import InputDataError, OfflineError, UsageError
+from pipeline.core.workspace import Workspace
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +126,7 @@ def test_a_device_that_is_not_a_device_is_a_usage_error(device, needle):
 
 
 def test_every_stage_takes_the_same_device_forms(monkeypatch):
-    from training.config import DCGConfig
+    from training.dcg.config import DCGConfig
 
     assert clip_models.resolve_device("cpu") == torch.device("cpu")
     DCGConfig(device="cuda:1").validate()

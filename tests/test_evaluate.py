@@ -21,19 +21,18 @@ import torch
 from typer.testing import CliRunner
 
 from concept_sets import registry
-from pipeline import embed
-from pipeline import results as res
 from pipeline.cli import app
-from pipeline.errors import NotFoundError, UsageError
-from pipeline.workspace import Workspace, artifact_id
+from pipeline.core.errors import NotFoundError, UsageError
+from pipeline.core.workspace import Workspace, artifact_id
+from pipeline.embed import stage as embed
+from pipeline.results import tables as res
 from tests.test_train_data import _identity, _model_extra, toy_workspace
-from training.config import preset_config
-from training.dcg import load_data, load_trained, train_dcg
-from training.drive import train_drive
-from training.drive_config import drive_config
-from training.eval_metrics import error_metrics, topk_overlap
-from training.evaluate import EvalGrid, RunEvaluation, evaluate, evaluate_run, latest_runs
-from training.perturbations import (
+from training.dcg.config import preset_config
+from training.dcg.train import load_data, load_trained, train_dcg
+from training.drive.config import drive_config
+from training.drive.train import train_drive
+from training.evaluate.metrics import error_metrics, topk_overlap
+from training.evaluate.perturbations import (
     DEFAULT_P1,
     DEFAULT_P2,
     adversarial_images,
@@ -41,6 +40,7 @@ from training.perturbations import (
     check_levels,
     with_parameter_noise,
 )
+from training.evaluate.stage import EvalGrid, RunEvaluation, evaluate, evaluate_run, latest_runs
 
 runner = CliRunner()
 SMALL = {"train": 4, "validation": 2, "test": 2}
@@ -185,7 +185,7 @@ def test_grid_writes_every_condition_with_counts(etoy):
 
 def test_metrics_agree_with_stored_predictions(etoy):
     evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
-    from pipeline.query import run_query
+    from pipeline.results.query import run_query
 
     found = run_query(
         etoy.ws,

@@ -7,9 +7,9 @@ import time
 import pytest
 import torch
 
-from pipeline.clip_models import FramePreprocess
-from pipeline.errors import UsageError
-from pipeline.frame_loader import PREFETCH, allocate_ring, frame_batches, ring_slots
+from pipeline.clip.models import FramePreprocess
+from pipeline.core.errors import UsageError
+from pipeline.embed.loader import PREFETCH, allocate_ring, frame_batches, ring_slots
 
 PREPROCESS = FramePreprocess(
     size=(8, 8),

@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from pipeline import results as res
-from pipeline.workspace import Workspace, atomic_path
+from pipeline.core.workspace import Workspace, atomic_path
+from pipeline.results import tables as res
 
 
 def test_a_failed_atomic_write_leaves_neither_file_nor_temporary(tmp_path):

@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from pipeline.errors import InputDataError, UsageError
+from pipeline.core.errors import InputDataError, UsageError
 from training.model import SIGNALS, TELEMETRY_FEATURES, DCGModel, ModelSpec, TemporalEncoder
 
 K, D = 6, 10

@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from pipeline.errors import UsageError
+from pipeline.core.errors import UsageError
 from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
 from tests.test_model import random_signals, tiny_model
-from training.drive_losses import dependability_terms
-from training.pgd import PGDConfig, frame_norms, pgd, project
+from training.drive.losses import dependability_terms
+from training.drive.pgd import PGDConfig, frame_norms, pgd, project
 
 B, T, D = 2, 12, 10
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.pools import run_in_pool
+from pipeline.core.pools import run_in_pool
 
 
 def sigint_handler() -> bool:

@@ -13,17 +13,17 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from pipeline import dataset_format as fmt
-from pipeline import prepare as prepare_module
 from pipeline.cli import app
 from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import discover_dir, open_segment
-from pipeline.errors import InputDataError, UsageError
-from pipeline.prepare import merge_parts, prepare
-from pipeline.prepare_segment import PrepareConfig
-from pipeline.sources import SourceSpec
-from pipeline.synthetic import save_array
-from pipeline.workspace import Workspace
+from pipeline.core.errors import InputDataError, UsageError
+from pipeline.core.workspace import Workspace
+from pipeline.prepare import format as fmt
+from pipeline.prepare import stage as prepare_module
+from pipeline.prepare.segment import PrepareConfig
+from pipeline.prepare.sources import SourceSpec
+from pipeline.prepare.stage import merge_parts, prepare
+from pipeline.synthetic.generate import save_array
 from tests import factories
 
 SMALL = PrepareConfig(
@@ -408,7 +408,7 @@ def test_duplicate_segment_folders_are_rejected_once(raw_tree, tmp_path):
 
 
 def test_unexpected_failures_are_retried_not_published(raw_tree, tmp_path, monkeypatch):
-    import pipeline.prepare_segment as worker
+    import pipeline.prepare.segment as worker
 
     ws = Workspace(tmp_path / "ws")
     real = worker.process_segment

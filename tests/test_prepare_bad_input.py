@@ -15,15 +15,15 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import dataset_format as fmt
 from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import discover_dir, discover_dir_with_duplicates, discover_zip
-from pipeline.errors import UsageError
-from pipeline.prepare import prepare
-from pipeline.prepare_segment import PrepareConfig
-from pipeline.sources import FINGERPRINT_EDGE_BYTES, SourceSpec, dir_fingerprint
-from pipeline.synthetic import save_array
-from pipeline.workspace import Workspace
+from pipeline.core.errors import UsageError
+from pipeline.core.workspace import Workspace
+from pipeline.prepare import format as fmt
+from pipeline.prepare.segment import PrepareConfig
+from pipeline.prepare.sources import FINGERPRINT_EDGE_BYTES, SourceSpec, dir_fingerprint
+from pipeline.prepare.stage import prepare
+from pipeline.synthetic.generate import save_array
 from tests import factories
 from tests.test_prepare import prepare_with_options
 
@@ -314,7 +314,7 @@ def test_a_path_that_the_source_would_ignore_is_refused(tmp_path, kind):
 
 
 def test_a_rewritten_split_drops_the_shards_of_an_interrupted_finalize(tmp_path):
-    from pipeline.shards import write_split
+    from pipeline.prepare.shards import write_split
 
     data = tmp_path / fmt.DATA_DIR
     data.mkdir()

@@ -8,9 +8,9 @@ import pytest
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.errors import UsageError
-from pipeline.query import format_result, run_query
-from pipeline.workspace import Workspace
+from pipeline.core.errors import UsageError
+from pipeline.core.workspace import Workspace
+from pipeline.results.query import format_result, run_query
 from tests.test_results import DCG, DRIVE, metric_rows, write_sample
 
 runner = CliRunner()

@@ -8,11 +8,11 @@ import matplotlib.image as mpimg
 import pytest
 from typer.testing import CliRunner
 
-from pipeline import results as res
 from pipeline.cli import app
-from pipeline.errors import NotFoundError
-from pipeline.report import ablation_label, build_report
-from pipeline.workspace import Workspace
+from pipeline.core.errors import NotFoundError
+from pipeline.core.workspace import Workspace
+from pipeline.results import tables as res
+from pipeline.results.report import ablation_label, build_report
 from tests.test_results import DCG, DRIVE, write_sample
 
 runner = CliRunner()

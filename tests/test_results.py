@@ -10,9 +10,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import results as res
-from pipeline.errors import InputDataError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import InputDataError
+from pipeline.core.workspace import Workspace
+from pipeline.results import tables as res
 
 DCG, DRIVE = "dcg0000000000001", "drive000000000002"
 SET = "set0000000000001"

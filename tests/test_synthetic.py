@@ -14,11 +14,12 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline import synthetic
 from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import SegmentDataError, discover_dir, discover_zip, open_segment
-from pipeline.errors import UsageError
-from pipeline.synthetic_render import (
+from pipeline.core.errors import UsageError
+from pipeline.core.workspace import Workspace, artifact_id
+from pipeline.synthetic import generate as synthetic
+from pipeline.synthetic.render import (
     DASH_PERIOD_M,
     HORIZON_ROW,
     FrameState,
@@ -26,7 +27,6 @@ from pipeline.synthetic_render import (
     Renderer,
     Vehicle,
 )
-from pipeline.workspace import Workspace, artifact_id
 from tests import factories
 
 SEGMENTS, SECONDS, SEED = 4, 3.0, 7

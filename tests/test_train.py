@@ -10,12 +10,12 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from pipeline.errors import InputDataError, NotFoundError, UsageError
+from pipeline.core.errors import InputDataError, NotFoundError, UsageError
 from tests.test_train_data import TOY_CONCEPTS, TOY_SPLITS, Toy, publish_concepts, toy_workspace
 from training import loop, losses, runs
 from training.checkpoints import load_checkpoint
-from training.config import preset_config
-from training.dcg import load_trained, predict_split, train_dcg
+from training.dcg.config import preset_config
+from training.dcg.train import load_trained, predict_split, train_dcg
 from training.loop import TrainingDivergedError
 
 TRAIN_BATCHES = TOY_SPLITS["train"] // 4

@@ -46,7 +46,7 @@ def test_bad_stage_and_option_values(tmp_path: Path) -> None:
 
 
 def test_ctrl_c_is_one_line_that_says_a_rerun_resumes(tmp_path: Path, monkeypatch) -> None:
-    from training import dcg
+    from training.dcg import train as dcg
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

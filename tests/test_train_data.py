@@ -3,7 +3,7 @@
 The toy workspace holds a prepared dataset with smooth per-segment signals (and stretches with
 no lead), an image cache whose embeddings encode the frame's signals along fixed directions,
 and a concept set whose text embeddings include those directions; all in the layouts of
-pipeline/dataset_format.py and pipeline/embed.py, written directly so the tests need no CLIP.
+pipeline/prepare/format.py and pipeline/embed/stage.py, written directly so the tests need no CLIP.
 """
 
 from __future__ import annotations
@@ -18,10 +18,10 @@ import pytest
 import torch
 
 from concept_sets import registry
-from pipeline import dataset_format as fmt
-from pipeline import embed
-from pipeline.errors import InputDataError, NotFoundError
-from pipeline.workspace import Workspace, artifact_id
+from pipeline.core.errors import InputDataError, NotFoundError
+from pipeline.core.workspace import Workspace, artifact_id
+from pipeline.embed import stage as embed
+from pipeline.prepare import format as fmt
 from training.data import batches, epoch_order, load_split, segment_bounds, signal_stats
 from training.inputs import TrainInputs, resolve_inputs, split_images
 from training.model import SIGNALS

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.errors import UsageError
-from training.config import PRESETS, DCGConfig, config_from_dict, preset_config
+from pipeline.core.errors import UsageError
+from training.dcg.config import PRESETS, DCGConfig, config_from_dict, preset_config
 from training.losses import masked_rmse, supervised_terms, weighted_sum
 from training.metrics import constant_metrics, regression_metrics
 from training.model import ModelOutput

@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from pipeline.errors import LockedError, NotFoundError, UsageError
-from pipeline.workspace import Workspace, artifact_id, canonical_json, file_lock
+from pipeline.core.errors import LockedError, NotFoundError, UsageError
+from pipeline.core.workspace import Workspace, artifact_id, canonical_json, file_lock
 
 
 def test_ids_come_from_canonical_json():

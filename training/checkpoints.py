@@ -14,8 +14,8 @@ from typing import Any
 
 import torch
 
-from pipeline.errors import InputDataError, NotFoundError
-from pipeline.workspace import atomic_path
+from pipeline.core.errors import InputDataError, NotFoundError
+from pipeline.core.workspace import atomic_path
 from training.model import DCGModel, ModelSpec
 
 CHECKPOINT_FORMAT = 1

@@ -15,8 +15,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from pipeline import dataset_format as fmt
-from pipeline.errors import InputDataError
+from pipeline.core.errors import InputDataError
+from pipeline.prepare import format as fmt
 from training.model import SIGNALS
 
 SIGNAL_COLUMNS = {

@@ -13,10 +13,10 @@ import numpy as np
 import torch
 
 from concept_sets import registry as concept_registry
-from pipeline import dataset_format as fmt
-from pipeline import embed
-from pipeline.errors import InputDataError, NotFoundError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import InputDataError, NotFoundError
+from pipeline.core.workspace import Workspace
+from pipeline.embed import stage as embed
+from pipeline.prepare import format as fmt
 
 VALIDATION = "validation"
 TRAIN = "train"

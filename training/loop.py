@@ -22,9 +22,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
-from pipeline.errors import PipelineError
-from pipeline.progress import progress_bar
-from pipeline.workspace import atomic_path
+from pipeline.core.errors import PipelineError
+from pipeline.core.progress import progress_bar
+from pipeline.core.workspace import atomic_path
 from training.checkpoints import load_checkpoint, model_payload, save_checkpoint
 from training.data import Batch, SplitData, batches, epoch_order
 from training.losses import supervised_terms, weighted_sum

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from pipeline.errors import InputDataError, UsageError
+from pipeline.core.errors import InputDataError, UsageError
 
 SIGNALS = ("angle", "distance", "speed")
 # Previous angle, distance, speed, then the first-step flag and the no-previous-lead flag.

@@ -16,8 +16,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.errors import InputDataError, NotFoundError, UsageError
-from pipeline.workspace import STAGING, Workspace, artifact_id, write_json_atomic
+from pipeline.core.errors import InputDataError, NotFoundError, UsageError
+from pipeline.core.workspace import STAGING, Workspace, artifact_id, write_json_atomic
 
 KIND = "run"
 SCHEMA_VERSION = 1

@@ -10,8 +10,8 @@ from typing import Any
 import typer
 from rich.console import Console
 
-from pipeline.errors import PipelineError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import PipelineError
+from pipeline.core.workspace import Workspace
 
 OS_ERROR_EXIT = 8
 INTERRUPTED_EXIT = 130  # what shells report for a Ctrl-C

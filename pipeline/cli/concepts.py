@@ -14,7 +14,7 @@ from concept_sets.layout import BASE, MAX_CHARS, NEAR_DUPLICATE_OVERLAP
 from concept_sets.llm import DEFAULT_KEY_ENV
 from concept_sets.perturb import perturb_sets
 from concept_sets.registry import list_sets, load_set
-from pipeline.cli import app
+from pipeline.cli.app import app
 from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
 
 concepts_app = typer.Typer(

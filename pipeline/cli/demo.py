@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import typer
 
-from pipeline.cli import app
+from pipeline.cli.app import app
 from pipeline.cli.common import handles_errors, out_console, workspace_of
-from pipeline.clip_check import TOP_K, CheckResult
+from pipeline.clip.check import TOP_K, CheckResult
 from pipeline.demo import DemoConfig, run_demo
 
 DEFAULTS = DemoConfig()

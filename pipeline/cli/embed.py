@@ -6,9 +6,9 @@ from pathlib import Path
 
 import typer
 
-from pipeline.cli import app
+from pipeline.cli.app import app
 from pipeline.cli.common import handles_errors, out_console, workspace_of
-from pipeline.embed import (
+from pipeline.embed.stage import (
     DEFAULT_BATCH,
     DEFAULT_CLIP,
     DEFAULT_NOISE,

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import typer
 
-from pipeline.cli import app
+from pipeline.cli.app import app
 from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
-from pipeline.errors import UsageError
+from pipeline.core.errors import UsageError
 
 LEVELS = "comma-separated or 'none' to skip (default: the paper's"
 
@@ -59,7 +59,7 @@ def evaluate_command(
     batch_size: int = typer.Option(4, help="Segments per batch."),
 ) -> None:
     """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet."""
-    from training.evaluate import EvalGrid, evaluate
+    from training.evaluate.stage import EvalGrid, evaluate
 
     if batch_size < 1:
         raise UsageError(f"--batch-size {batch_size}: must be at least 1")
@@ -94,7 +94,7 @@ def query_command(
     format: str = typer.Option("table", "--format", "-f", help="table | csv | json."),
 ) -> None:
     """Read-only SQL (DuckDB) over the results tables."""
-    from pipeline.query import format_result, run_query
+    from pipeline.results.query import format_result, run_query
 
     text = format_result(run_query(workspace_of(ctx), sql), format)
     typer.echo(text)
@@ -112,7 +112,7 @@ def report_command(
     frames: int = typer.Option(3, help="Frames per model in the top-concepts section."),
 ) -> None:
     """Table 1 and Table 2 (Markdown), plots (PNG) and top concepts under results/report/."""
-    from pipeline.report import build_report
+    from pipeline.results.report import build_report
 
     chosen = parse_list(runs, str, "--runs") if runs else None
     report = build_report(workspace_of(ctx), runs=chosen, split=split, k=k, frames=frames)

@@ -6,11 +6,11 @@ from pathlib import Path
 
 import typer
 
-from pipeline.cli import app
+from pipeline.cli.app import app
 from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
-from pipeline.prepare import PrepareResult, merge_parts, prepare
-from pipeline.prepare_segment import PrepareConfig
-from pipeline.sources import SourceSpec
+from pipeline.prepare.segment import PrepareConfig
+from pipeline.prepare.sources import SourceSpec
+from pipeline.prepare.stage import PrepareResult, merge_parts, prepare
 
 DEFAULTS = PrepareConfig()
 

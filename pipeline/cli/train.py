@@ -6,13 +6,13 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from pipeline.cli import app
+from pipeline.cli.app import app
 from pipeline.cli.common import handles_errors, out_console, workspace_of
-from pipeline.errors import UsageError
-from training.config import PRESETS, preset_config
+from pipeline.core.errors import UsageError
+from training.dcg.config import PRESETS, preset_config
 
 if TYPE_CHECKING:
-    from training.dcg import RunResult
+    from training.dcg.train import RunResult
 
 STAGES = ("all", "dcg", "drive")
 
@@ -118,7 +118,7 @@ def train_command(
     }
     drive = None
     if stage != "dcg":
-        from training.drive_config import drive_config  # torch loads only when a command trains
+        from training.drive.config import drive_config  # torch loads only when a command trains
 
         drive = drive_config(
             preset,
@@ -141,7 +141,7 @@ def train_command(
             **shared,
         )
     if stage == "drive":
-        from training.drive import train_drive
+        from training.drive.train import train_drive
 
         print_lines(train_drive(ws, from_run=from_run, config=drive, name=name).lines())
         return
@@ -160,7 +160,7 @@ def train_command(
         distance_weight=distance_weight,
         **shared,
     )
-    from training.dcg import train_dcg  # torch loads only when a command trains
+    from training.dcg.train import train_dcg  # torch loads only when a command trains
 
     result = train_dcg(
         ws,
@@ -173,7 +173,7 @@ def train_command(
     )
     print_run(result)
     if stage == "all":
-        from training.drive import train_drive
+        from training.drive.train import train_drive
 
         drive_name = f"{name}-drive" if name else None
         print_lines(train_drive(ws, from_run=result.run_id, config=drive, name=drive_name).lines())

@@ -41,9 +41,9 @@ from huggingface_hub.utils import build_hf_headers, validate_repo_id
 from rich.progress import Progress
 
 from pipeline.comma2k19 import layout
-from pipeline.errors import InputDataError, NotFoundError, OfflineError, UsageError
-from pipeline.progress import progress_bar
-from pipeline.workspace import LOCKS, Workspace, file_lock, file_sha256, write_json_atomic
+from pipeline.core.errors import InputDataError, NotFoundError, OfflineError, UsageError
+from pipeline.core.progress import progress_bar
+from pipeline.core.workspace import LOCKS, Workspace, file_lock, file_sha256, write_json_atomic
 
 log = logging.getLogger(__name__)
 

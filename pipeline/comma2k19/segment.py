@@ -18,7 +18,7 @@ from typing import BinaryIO
 import numpy as np
 
 from pipeline.comma2k19 import layout
-from pipeline.errors import InputDataError
+from pipeline.core.errors import InputDataError
 
 SEGMENT_MARKERS = ("global_pose", "processed_log", layout.VIDEO)
 

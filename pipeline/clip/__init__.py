@@ -1,0 +1,1 @@
+"""CLIP: the model factory and configs, `pipeline clip train` / `check`, captions."""

@@ -1,0 +1,1 @@
+"""The shared core: workspace and ids, errors, progress bars, process pools."""

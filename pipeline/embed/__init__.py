@@ -1,0 +1,1 @@
+"""`pipeline embed`: the CLIP embedding cache, its stage and its frame loader."""

@@ -1,0 +1,643 @@
+"""The CLIP embedding cache: image embeddings of every dataset frame and text embeddings per set.
+
+Two kinds of artefact, both of workspace kind "embeddings" (`extra.content` tells them apart):
+
+- Image caches, keyed by dataset id, the model identity (name, architecture, weights hash),
+  its preprocessing and the noise spec:
+    image/{split}.npy               fp16 [n_frames, d], L2-normalised, in dataset row order
+    image/{split}-noise{sigma}.npy  the same frames with Gaussian pixel noise of that sigma
+    index/{split}.parquet           segment_id, frame_index, row, valid, reason
+- Text caches, keyed by concept-set id and the model identity only:
+    text.npy                        fp16 [k, d], L2-normalised, one row per statement
+    statements.txt                  the statements, in the same order
+  Separate artefacts keep image caches (the expensive part) reusable when sets change, and
+  let any image cache find its text caches from its recorded model identity.
+
+Both manifests record `logit_scale` and `clip_untrained` in `extra`. Noise is N(0, sigma^2) on
+the decoded [0, 1] frame pixels, clamped, seeded per (sigma, segment_id, frame_index), so it
+does not depend on batch size or workers. A corrupt JPEG gets valid=false with its reason and
+a zero vector. Interrupted runs resume per dataset shard from the staging folder.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import logging
+import math
+import os
+import shutil
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from concept_sets import registry as concept_registry
+from concept_sets.layout import KIND as CONCEPTS_KIND
+from pipeline.clip.models import (
+    ClipModel,
+    ClipSource,
+    FramePreprocess,
+    decode_jpeg,
+    load_clip,
+    resolve_clip,
+)
+from pipeline.core.errors import InputDataError, NotFoundError, UsageError
+from pipeline.core.progress import progress_bar
+from pipeline.core.workspace import (
+    LATEST,
+    Workspace,
+    artifact_id,
+    check_name,
+    damaged,
+    reading,
+    write_json_atomic,
+)
+from pipeline.embed.loader import FrameRing, allocate_ring, frame_batches, ring_slots
+from pipeline.prepare import format as fmt
+
+if TYPE_CHECKING:
+    import torch
+
+log = logging.getLogger(__name__)
+
+SCHEMA_VERSION = 1
+KIND = "embeddings"
+IMAGE = "image"
+TEXT = "text"
+IMAGE_DIR = "image"
+INDEX_DIR = "index"
+TEXT_FILE = "text.npy"
+STATEMENTS_FILE = "statements.txt"
+PROGRESS_DIR = ".progress"
+DTYPE = np.float16
+DEFAULT_CLIP = "ViT-B-32:openai"
+DEFAULT_NOISE = (0.03, 0.08, 0.10)
+DEFAULT_BATCH = 64
+MAX_GPU_WORKERS = 8
+NOISE_SEED = 0
+NOISE_SPACE = "decoded frame pixels in [0, 1], before resize; clamped"
+TEXT_BATCH = 256
+INDEX_SCHEMA = pa.schema(
+    [
+        pa.field("segment_id", pa.string()),
+        pa.field("frame_index", pa.int32()),
+        pa.field("row", pa.int64()),
+        pa.field("valid", pa.bool_()),
+        pa.field("reason", pa.string()),
+    ]
+)
+JPEG_UNDECODABLE = "jpeg_undecodable"
+SHARD_COLUMNS = ("segment_id", "frame_index", "image")
+
+
+def sigma_tag(sigma: float) -> str:
+    """How a sigma appears in file names: 0.03 -> '0.03', 0.1 -> '0.1'."""
+    return f"{sigma:g}"
+
+
+def image_file(split: str, sigma: float | None = None) -> str:
+    """Path of a split's image array inside an image cache (clean, or with noise sigma)."""
+    suffix = "" if sigma is None else f"-noise{sigma_tag(sigma)}"
+    return f"{IMAGE_DIR}/{split}{suffix}.npy"
+
+
+def index_file(split: str) -> str:
+    """Path of a split's row index inside an image cache."""
+    return f"{INDEX_DIR}/{split}.parquet"
+
+
+def parse_sigmas(text: str) -> tuple[float, ...]:
+    """Parse `--noise` ('0.03,0.08' or 'none'): distinct sigmas in (0, 1], ascending."""
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        sigmas = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise UsageError(f"--noise {text!r}: give comma-separated sigmas, e.g. 0.03,0.08") from None
+    return normalise_sigmas(sigmas)
+
+
+def normalise_sigmas(sigmas: Sequence[float]) -> tuple[float, ...]:
+    """Distinct, rounded, ascending sigmas; each must lie in (0, 1] on the [0, 1] pixel scale."""
+    bad = [s for s in sigmas if not (math.isfinite(s) and 0 < s <= 1)]
+    if bad:
+        raise UsageError(f"noise sigma {bad[0]} is outside (0, 1] (the pixel scale is [0, 1])")
+    return tuple(sorted({round(float(s), 6) for s in sigmas}))
+
+
+def noise_seed(sigma: float, segment_id: str, frame_index: int) -> int:
+    """The noise seed of one frame at one sigma: independent of batches and workers."""
+    text = f"{NOISE_SEED}|{sigma_tag(sigma)}|{segment_id}|{frame_index}"
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little") >> 1
+
+
+def image_cache_id(dataset_id: str, source: ClipSource, sigmas: Sequence[float]) -> str:
+    """Content id of the image cache of a dataset under a model, preprocessing and noise."""
+    return artifact_id(KIND, {"dataset": dataset_id}, _image_params(source, sigmas), SCHEMA_VERSION)
+
+
+def _image_params(source: ClipSource, sigmas: Sequence[float]) -> dict:
+    noise = {"sigmas": list(sigmas), "seed": NOISE_SEED, "space": NOISE_SPACE}
+    return {
+        "content": IMAGE,
+        "clip": source.identity(),
+        "preprocess": source.preprocess,
+        "noise": noise,
+    }
+
+
+def text_cache_id(concept_set_id: str, clip_identity: dict) -> str:
+    """Content id of a concept set's text embeddings under a model (see ClipSource.identity)."""
+    params = {"content": TEXT, "clip": clip_identity}
+    return artifact_id(KIND, {"concepts": concept_set_id}, params, SCHEMA_VERSION)
+
+
+@dataclass(frozen=True)
+class EmbedResult:
+    """What `pipeline embed` made or found: the ids, and which ones this call computed."""
+
+    dataset_id: str
+    image_id: str
+    text_ids: dict[str, str]
+    clip: str
+    clip_untrained: bool
+    computed: list[str] = field(default_factory=list)
+    frames: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def cache_hit(self) -> bool:
+        return not self.computed
+
+
+class FrameDataset:
+    """One shard's frames by row: the decoded frame (uint8 CHW RGB) and its noisy copies.
+
+    Batched by `pipeline.frame_loader`, whose workers run this decoding and noise.
+    """
+
+    def __init__(
+        self,
+        images: pa.Array,
+        segment_ids: list[str],
+        frame_indices: list[int],
+        sigmas: Sequence[float],
+        preprocess: FramePreprocess,
+    ):
+        self.images = images
+        self.segment_ids = segment_ids
+        self.frame_indices = frame_indices
+        self.sigmas = tuple(sigmas)
+        self.preprocess = preprocess
+
+    def __len__(self) -> int:
+        return len(self.segment_ids)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        import torch
+
+        height, width = self.preprocess.size
+        chw = decode_jpeg(self.images[i].as_buffer())
+        if chw is None:
+            return {
+                "clean": torch.zeros(3, height, width, dtype=torch.uint8),
+                "noisy": torch.zeros(len(self.sigmas), 3, height, width),
+                "valid": False,
+            }
+        clean = self.preprocess.resize_uint8(chw)
+        return {"clean": clean, "noisy": self.noisy(chw, i), "valid": True}
+
+    def noisy(self, chw: torch.Tensor, i: int) -> torch.Tensor:
+        """The frame with each sigma's seeded Gaussian noise, clamped, at the model's size."""
+        import torch
+
+        height, width = self.preprocess.size
+        if not self.sigmas:
+            return torch.zeros(0, 3, height, width)
+        pixels = chw.float() / 255
+        out = []
+        for sigma in self.sigmas:
+            generator = torch.Generator().manual_seed(
+                noise_seed(sigma, self.segment_ids[i], self.frame_indices[i])
+            )
+            noise = torch.randn(pixels.shape, generator=generator)
+            out.append(self.preprocess.resize(noise.mul_(sigma).add_(pixels).clamp_(0.0, 1.0)))
+        return torch.stack(out)
+
+
+def _load_shard(path: Path) -> pa.Table:
+    with reading(path):
+        missing = sorted(set(SHARD_COLUMNS) - set(pq.read_schema(path).names))
+        if missing:
+            raise InputDataError(f"{path}: not a dataset shard (no {', '.join(missing)} column)")
+        return pq.read_table(path, columns=list(SHARD_COLUMNS))
+
+
+def _shard_rows(path: Path) -> int:
+    with reading(path):
+        return pq.ParquetFile(path).metadata.num_rows
+
+
+def _open_arrays(staging: Path, split: str, rows: int, dim: int, sigmas: Sequence[float]):
+    """The split's output arrays as writable memory maps, created on the first visit."""
+    arrays = {}
+    for sigma in (None, *sigmas):
+        path = staging / image_file(split, sigma)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if rows == 0:
+            np.save(path, np.zeros((0, dim), DTYPE))
+            continue
+        existing = None
+        if path.is_file():
+            existing = np.load(path, mmap_mode="r+")
+            if existing.shape != (rows, dim) or existing.dtype != DTYPE:
+                existing = None
+        arrays[sigma] = (
+            existing
+            if existing is not None
+            else np.lib.format.open_memmap(path, mode="w+", dtype=DTYPE, shape=(rows, dim))
+        )
+    return arrays
+
+
+def _encode_batch(clip: ClipModel, ring: FrameRing, item: dict, sigmas: Sequence[float]):
+    """Embeddings [b, 1 + len(sigmas), d] of a batch in its ring slot; invalid frames stay zero."""
+    import torch
+
+    valid = torch.tensor(item["valid"], dtype=torch.bool)
+    every = bool(valid.all())
+    count = len(valid)
+    views = [ring.clean[item["slot"], :count, None]]  # [b, v, 3, H, W]
+    if sigmas:
+        views.append(ring.noisy[item["slot"], :count])
+    out = torch.zeros(count, 1 + len(sigmas), clip.source.model_cfg["embed_dim"])
+    column = 0
+    for view in views:
+        pixels = view if every else view[valid]
+        frames, width = pixels.shape[:2]
+        if frames:
+            pixels = pixels.flatten(0, 1)
+            if not ring.standardised:
+                pixels = clip.preprocess.normalise(pixels.to(clip.device))
+            encoded = clip.encode_images(pixels).view(frames, width, -1)
+            out[slice(None) if every else valid, column : column + width] = encoded.cpu()
+        column += width
+    return out
+
+
+def _embed_shard(
+    clip: ClipModel,
+    shard: Path,
+    arrays: dict,
+    offset: int,
+    sigmas: Sequence[float],
+    ring: FrameRing,
+    workers: int,
+    advance,
+) -> dict[int, str]:
+    """Embed one shard into rows offset.. of the arrays; returns invalid local rows -> reason."""
+    import torch
+
+    table = _load_shard(shard)
+    dataset = FrameDataset(
+        table.column("image").combine_chunks(),
+        table.column("segment_id").to_pylist(),
+        table.column("frame_index").to_pylist(),
+        sigmas,
+        clip.preprocess,
+    )
+    batches = frame_batches(dataset, ring, workers=workers)
+    keys = (None, *sigmas)
+    invalid: dict[int, str] = {}
+    start = 0
+    with torch.inference_mode():
+        for item in batches:
+            embeddings = _encode_batch(clip, ring, item, sigmas).numpy().astype(DTYPE)
+            stop = start + len(embeddings)
+            for view, key in enumerate(keys):
+                arrays[key][offset + start : offset + stop] = embeddings[:, view]
+            for local in np.flatnonzero(~np.array(item["valid"])):
+                invalid[start + int(local)] = JPEG_UNDECODABLE
+            advance(stop - start)
+            start = stop
+    for array in arrays.values():
+        array.flush()
+    return invalid
+
+
+def _write_index(staging: Path, dataset: Path, split: str, invalid: dict[int, str]) -> None:
+    keys = fmt.read_split(dataset, split, ["segment_id", "frame_index"])
+    rows = keys.num_rows
+    reasons = [invalid.get(row) for row in range(rows)]
+    table = pa.table(
+        {
+            "segment_id": keys.column("segment_id"),
+            "frame_index": keys.column("frame_index"),
+            "row": pa.array(range(rows), pa.int64()),
+            "valid": pa.array([r is None for r in reasons]),
+            "reason": pa.array(reasons, pa.string()),
+        },
+        schema=INDEX_SCHEMA,
+    )
+    path = staging / index_file(split)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table, path)
+
+
+def _embed_split(
+    clip: ClipModel,
+    staging: Path,
+    dataset: Path,
+    split: str,
+    sigmas: Sequence[float],
+    batch_size: int,
+    workers: int,
+) -> dict:
+    """Embed one split shard by shard, skipping shards an earlier, interrupted run finished."""
+    shards = fmt.split_shards(dataset, split)
+    sizes = [_shard_rows(shard) for shard in shards]
+    rows = sum(sizes)
+    arrays = _open_arrays(staging, split, rows, clip.source.model_cfg["embed_dim"], sigmas)
+    progress = staging / PROGRESS_DIR
+    progress.mkdir(exist_ok=True)
+    invalid: dict[int, str] = {}
+    ring = allocate_ring(
+        slots=ring_slots(workers),
+        batch_size=max(1, min(batch_size, rows)),
+        sigmas=len(sigmas),
+        preprocess=clip.preprocess,
+        standardised=clip.device.type == "cpu",
+    )
+    started, computed = time.perf_counter(), 0
+    with progress_bar(f"embed {split}", rows) as bar:
+        offset = 0
+        for index, (shard, size) in enumerate(zip(shards, sizes, strict=True)):
+            marker = progress / f"{split}-{index:05d}.json"
+            if marker.is_file():
+                with reading(marker):
+                    done = json.loads(marker.read_text())
+                log.info("%s: shard %d was embedded by an earlier run", split, index)
+            else:
+                advance = functools.partial(bar.advance, 0)
+                found = _embed_shard(clip, shard, arrays, offset, sigmas, ring, workers, advance)
+                done = {"rows": size, "invalid": {str(k): v for k, v in found.items()}}
+                write_json_atomic(marker, done)
+                computed += size
+            if done["rows"] != size:
+                raise InputDataError(f"{shard} changed while it was being embedded; rerun")
+            invalid.update({offset + int(k): v for k, v in done["invalid"].items()})
+            bar.update(0, completed=offset + size)
+            offset += size
+        elapsed = time.perf_counter() - started
+        bar.update(0, rate=f"{computed / elapsed:.0f} frames/s" if computed else "")
+    _write_index(staging, dataset, split, invalid)
+    if invalid:
+        log.warning("%s: %d frames could not be decoded (valid=false)", split, len(invalid))
+    return {"rows": rows, "invalid": len(invalid)}
+
+
+def embed_images(
+    ws: Workspace,
+    dataset_id: str,
+    clip: ClipModel,
+    sigmas: Sequence[float] = DEFAULT_NOISE,
+    *,
+    batch_size: int = DEFAULT_BATCH,
+    workers: int | None = None,
+) -> str:
+    """Compute and publish the image cache of a dataset (resuming a staged run); returns its id."""
+    sigmas = normalise_sigmas(sigmas)
+    artefact = image_cache_id(dataset_id, clip.source, sigmas)
+    if ws.exists(KIND, artefact):
+        return artefact
+    dataset = ws.path(fmt.KIND, dataset_id)
+    splits = [s for s in fmt.SPLITS if fmt.split_shards(dataset, s)]
+    if not splits:
+        raise InputDataError(f"dataset {dataset_id} has no shards under {fmt.DATA_DIR}/")
+    with ws.publishing(
+        KIND,
+        artefact,
+        inputs={"dataset": dataset_id},
+        parameters=_image_params(clip.source, sigmas),
+        schema_version=SCHEMA_VERSION,
+    ) as (staging, manifest):
+        workers = loader_workers(workers, clip.device)
+        counts = {
+            split: _embed_split(clip, staging, dataset, split, sigmas, batch_size, workers)
+            for split in splits
+        }
+        shutil.rmtree(staging / PROGRESS_DIR, ignore_errors=True)
+        manifest.extra = {
+            **_model_extra(clip),
+            "content": IMAGE,
+            "dataset": dataset_id,
+            "splits": counts,
+            "sigmas": list(sigmas),
+        }
+    return artefact
+
+
+def _model_extra(clip: ClipModel) -> dict:
+    return {
+        "clip": clip.source.name,
+        "clip_identity": clip.source.identity(),
+        "clip_untrained": clip.untrained,
+        "clip_detail": clip.source.detail,
+        "logit_scale": clip.logit_scale,
+        "dim": clip.source.model_cfg["embed_dim"],
+    }
+
+
+def embed_statements(
+    ws: Workspace, concept_set_id: str, statements: list[str], clip: ClipModel
+) -> str:
+    """Compute and publish one concept set's text embeddings; returns the text cache id."""
+    import torch
+
+    if not statements:
+        raise InputDataError(f"concept set {concept_set_id} has no statements; embed needs >= 1")
+    artefact = text_cache_id(concept_set_id, clip.source.identity())
+    if ws.exists(KIND, artefact):
+        return artefact
+    with torch.inference_mode():
+        chunks = [
+            clip.encode_texts(statements[i : i + TEXT_BATCH]).cpu()
+            for i in range(0, len(statements), TEXT_BATCH)
+        ]
+    params = {"content": TEXT, "clip": clip.source.identity()}
+    with ws.publishing(
+        KIND,
+        artefact,
+        inputs={"concepts": concept_set_id},
+        parameters=params,
+        schema_version=SCHEMA_VERSION,
+    ) as (staging, manifest):
+        np.save(staging / TEXT_FILE, torch.cat(chunks).numpy().astype(DTYPE))
+        (staging / STATEMENTS_FILE).write_text("\n".join(statements) + "\n", encoding="utf-8")
+        manifest.extra = {
+            **_model_extra(clip),
+            "content": TEXT,
+            "concept_set": concept_set_id,
+            "statements": len(statements),
+        }
+    return artefact
+
+
+def _concept_set_ids(ws: Workspace, refs: Sequence[str] | None) -> list[str]:
+    """The ids of the chosen sets; none chosen means every registered set (shipped included)."""
+    if refs is None:
+        concept_registry.register_base_sets(ws)
+        return [m.id for m in ws.manifests(CONCEPTS_KIND)]
+    return list(dict.fromkeys(concept_registry.resolve_set(ws, ref) for ref in refs))
+
+
+def loader_workers(workers: int | None, device: torch.device) -> int:
+    """Decoding workers: as asked, else 0 on CPU (the model uses every core), up to 8 on GPU."""
+    if workers is not None:
+        return workers
+    return 0 if device.type == "cpu" else max(1, min(MAX_GPU_WORKERS, (os.cpu_count() or 2) - 1))
+
+
+def _check_options(batch_size: int, workers: int | None) -> None:
+    if batch_size < 1:
+        raise UsageError(f"--batch-size {batch_size}: must be at least 1")
+    if workers is not None and workers < 0:
+        raise UsageError(f"--workers {workers}: must be 0 (decode in-process) or more")
+
+
+def embed(
+    ws: Workspace,
+    *,
+    dataset: str = LATEST,
+    clip: str = DEFAULT_CLIP,
+    clip_checkpoint: Path | None = None,
+    concepts: Sequence[str] | None = None,
+    noise: Sequence[float] = DEFAULT_NOISE,
+    batch_size: int = DEFAULT_BATCH,
+    workers: int | None = None,
+    device: str = "auto",
+    name: str | None = None,
+) -> EmbedResult:
+    """Embed a dataset's frames (clean and noisy) and concept sets; cached pieces are reused.
+
+    concepts=None embeds every registered concept set. The model is built only when something
+    is missing, so a repeat with the same arguments does no model work.
+    """
+    _check_options(batch_size, workers)
+    if name is not None:
+        check_name(name)
+    sigmas = normalise_sigmas(noise)
+    dataset_id = ws.resolve(fmt.KIND, dataset)
+    source = resolve_clip(clip, clip_checkpoint, ws=ws)
+    set_ids = _concept_set_ids(ws, concepts)
+    image_id = image_cache_id(dataset_id, source, sigmas)
+    text_ids = {sid: text_cache_id(sid, source.identity()) for sid in set_ids}
+    missing_text = {sid: tid for sid, tid in text_ids.items() if not ws.exists(KIND, tid)}
+    statements = {
+        sid: concept_registry.load_statements(ws, sid, min_size=1) for sid in missing_text
+    }
+    computed = []
+    if missing_text or not ws.exists(KIND, image_id):
+        model = load_clip(source, device=device, ws=ws)
+        log.info("model %s on %s (untrained: %s)", source.name, model.device, source.untrained)
+        for sid, tid in missing_text.items():
+            embed_statements(ws, sid, statements[sid], model)
+            computed.append(tid)
+        if not ws.exists(KIND, image_id):
+            embed_images(ws, dataset_id, model, sigmas, batch_size=batch_size, workers=workers)
+            computed.append(image_id)
+    else:
+        log.info("cache hit: embeddings %s", image_id)
+    if name:
+        ws.set_alias(KIND, name, image_id)
+    splits = ws.manifest(KIND, image_id).extra["splits"]
+    frames = {split: splits[split]["rows"] for split in fmt.SPLITS if split in splits}
+    return EmbedResult(
+        dataset_id, image_id, text_ids, source.name, source.untrained, computed, frames
+    )
+
+
+def resolve_image_cache(ws: Workspace, ref: str = LATEST) -> str:
+    """The id of an image cache from an id, prefix, name or 'latest' (newest image cache)."""
+    if ref == LATEST:
+        found = [m for m in ws.manifests(KIND) if m.extra.get("content") == IMAGE]
+        if not found:
+            raise NotFoundError(f"no image embeddings in workspace {ws.root}; run pipeline embed")
+        return found[-1].id
+    artefact = ws.resolve(KIND, ref)
+    if ws.manifest(KIND, artefact).extra.get("content") != IMAGE:
+        raise UsageError(f"embeddings {artefact} hold text embeddings, not frames")
+    return artefact
+
+
+def text_cache_for(ws: Workspace, image_ref: str, concepts_ref: str) -> str:
+    """The id of a concept set's text cache made with the same model as an image cache."""
+    manifest = ws.manifest(KIND, resolve_image_cache(ws, image_ref))
+    set_id = concept_registry.resolve_set(ws, concepts_ref)
+    artefact = text_cache_id(set_id, manifest.extra["clip_identity"])
+    if not ws.exists(KIND, artefact):
+        raise NotFoundError(
+            f"concept set {set_id} has no text embeddings for model {manifest.extra['clip']}; "
+            f"run pipeline embed --clip {manifest.extra['clip']} --concepts {set_id}"
+        )
+    return artefact
+
+
+def _mmap_tensor(path: Path) -> torch.Tensor:
+    """A read-only memory map of an .npy file as a tensor, without a copy (do not write to it)."""
+    import torch
+
+    with reading(path):
+        array = np.load(path, mmap_mode="r")
+    if array.ndim != 2:
+        raise damaged(path, f"a {array.ndim}-D array, not [rows, width]")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*not writable.*")
+        return torch.from_numpy(array)
+
+
+def load_image_embeddings(
+    ws: Workspace, ref: str, split: str, sigma: float | None = None
+) -> torch.Tensor:
+    """A split's fp16 [n, d] image embeddings (clean, or at a noise sigma), memory-mapped."""
+    artefact = resolve_image_cache(ws, ref)
+    extra = ws.manifest(KIND, artefact).extra
+    if split not in extra["splits"]:
+        raise NotFoundError(f"embeddings {artefact} have no {split!r} split")
+    if sigma is not None:
+        match = [s for s in extra["sigmas"] if math.isclose(s, sigma, abs_tol=1e-9)]
+        if not match:
+            known = ", ".join(map(sigma_tag, extra["sigmas"])) or "none"
+            raise NotFoundError(f"embeddings {artefact} have no noise sigma {sigma} ({known})")
+        sigma = match[0]
+    return _mmap_tensor(ws.path(KIND, artefact) / image_file(split, sigma))
+
+
+def load_index(ws: Workspace, ref: str, split: str) -> pa.Table:
+    """A split's row index (segment_id, frame_index, row, valid, reason)."""
+    artefact = resolve_image_cache(ws, ref)
+    path = ws.path(KIND, artefact) / index_file(split)
+    if not path.is_file():
+        raise NotFoundError(f"embeddings {artefact} have no {split!r} split")
+    with reading(path):
+        return pq.read_table(path)
+
+
+def load_text_embeddings(ws: Workspace, ref: str) -> torch.Tensor:
+    """A text cache's fp16 [k, d] statement embeddings, memory-mapped."""
+    artefact = ws.resolve(KIND, ref)
+    if ws.manifest(KIND, artefact).extra.get("content") != TEXT:
+        raise UsageError(f"embeddings {artefact} hold frames, not text embeddings")
+    return _mmap_tensor(ws.path(KIND, artefact) / TEXT_FILE)
+
+
+def logit_scale(ws: Workspace, ref: str) -> float:
+    """CLIP's logit scale for the model that made an image or text cache."""
+    return float(ws.manifest(KIND, ws.resolve(KIND, ref)).extra["logit_scale"])

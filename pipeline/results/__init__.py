@@ -1,0 +1,1 @@
+"""The results tables and what reads them: `pipeline query` and `pipeline report`."""

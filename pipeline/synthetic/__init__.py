@@ -1,0 +1,1 @@
+"""`--source synthetic`: procedural scenes written as real Comma2k19 segments."""

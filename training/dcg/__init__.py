@@ -1,0 +1,1 @@
+"""DCG pretraining (`pipeline train --stage dcg`): its config and its stage."""

@@ -1,0 +1,1 @@
+"""DRIVE fine-tuning (`pipeline train --stage drive`): config, losses, views, PGD."""

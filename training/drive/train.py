@@ -1,0 +1,507 @@
+"""DRIVE fine-tuning: a frozen DCG teacher, a student with an adapter on g, PGD, four terms.
+
+The teacher is a finished DCG run (`from_run`), frozen. The student is a copy of it whose g
+gains a residual adapter on the image embedding (identity at start, `adapter_hidden` wide), so
+CLIP stays untouched (`finetune_clip`, pixel space only, also trains CLIP's image tower). Per
+batch: PGD finds a perturbation that increases the chosen perturbation terms (Si, So; Ci and Co
+do not depend on it) on the student, then one Adam step on
+`L_init + l1*Ci + l2*Si + l3*Co + l4*So` (drive_losses). The shared loop (training.loop.fit)
+runs the epochs, resume and checkpoints; every epoch also records, on the validation split,
+all four terms under a fixed-seed attack, the teacher-student top-k overlap and the total
+(`val_drive_loss`). The best checkpoint is the one with the lowest supervised validation loss,
+as in DCG: the total is ~all lambda-weighted concept terms (l1 = l2 = 1e2), so choosing by it
+would ignore accuracy, and a student whose heads collapse to constants scores well on it.
+
+Run layout: that of a DCG run (training.runs), with `config.json` holding `stage: "drive"`,
+`teacher` (the DCG run id), `config` (the teacher's DCG settings overlaid with DRIVE's, so
+training.dcg.load_trained reads a DRIVE run too), `drive` (DRIVE's settings alone) and
+`teacher_config`; the manifest's `extra` adds `teacher`, the MAE summary beside the teacher's,
+and `dependability` (top-k overlap under the attack and under each cached noise sigma, student
+and teacher, on the validation split).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from pipeline.clip.models import resolve_device
+from pipeline.core.errors import NotFoundError, UsageError
+from pipeline.core.workspace import LATEST, Workspace, check_name
+from pipeline.embed import stage as embed
+from training import runs
+from training.checkpoints import load_checkpoint, model_from_checkpoint
+from training.data import Batch, SplitData, batches
+from training.dcg import train as dcg
+from training.drive.config import PRESETS, DriveConfig
+from training.drive.losses import (
+    LOSS_NAMES,
+    PERTURBED,
+    dependability_terms,
+    topk_overlap,
+)
+from training.drive.pgd import pgd
+from training.drive.views import EmbeddingView, View, image_tower, load_view_clip, pixel_view
+from training.inputs import TRAIN, VALIDATION, TrainInputs
+from training.loop import fit
+from training.losses import supervised_terms
+from training.model import DCGModel
+
+STAGE = "drive"
+TOTAL = "val_drive_loss"
+VAL_SEED_OFFSET = 7919  # the validation attack's own generator: same start every epoch
+CLIP_TOWER = "clip_visual"  # the student's submodule name for a fine-tuned CLIP image tower
+
+
+def resolve_teacher(ws: Workspace, ref: str = LATEST) -> str:
+    """The id of a finished DCG run (`latest`: the newest); anything else is a UsageError."""
+    if ref == LATEST:
+        found = [m.id for m in ws.manifests(runs.KIND) if m.extra.get("stage") == dcg.STAGE]
+        if not found:
+            raise NotFoundError(
+                f"no finished DCG run in workspace {ws.root}; run pipeline train --stage dcg"
+            )
+        return found[-1]
+    run = runs.find_run(ws, ref)
+    stage = runs.read_config(run.path).get("stage")
+    if stage != dcg.STAGE:
+        raise UsageError(f"--from {ref}: run {run.id} is a {stage} run, not a finished DCG run")
+    if not run.finished:
+        raise UsageError(
+            f"--from {ref}: DCG run {run.id} has not finished; "
+            f"finish it with pipeline train --stage dcg --resume {run.id}"
+        )
+    return run.id
+
+
+def config_terms(
+    config: DriveConfig,
+    terms: tuple[str, ...],
+    valid: Tensor,
+    *,
+    student: tuple[Tensor, dict[str, Tensor]],
+    teacher: tuple[Tensor, dict[str, Tensor]] | None = None,
+    perturbed: tuple[Tensor, dict[str, Tensor]] | None = None,
+) -> dict[str, Tensor]:
+    """dependability_terms with the config's top-k sizes (k1, k2) and output divergence."""
+    return dependability_terms(
+        terms,
+        valid=valid,
+        k1=config.k1,
+        k2=config.k2,
+        kind=config.divergence,
+        student=student,
+        teacher=teacher,
+        perturbed=perturbed,
+    )
+
+
+def attack(
+    model: DCGModel,
+    view: View,
+    x: Tensor,
+    batch: Batch,
+    terms: tuple[str, ...],
+    config: DriveConfig,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """PGD on the student (in eval mode) maximising the sum of the perturbation terms."""
+    was_training = model.training
+    model.eval()
+    with torch.no_grad():
+        reference = model(view.embed(x, batch.valid), batch.signals, batch.valid)
+
+    def objective(delta: Tensor) -> Tensor:
+        moved = model(view.embed(x + delta, batch.valid), batch.signals, batch.valid)
+        found = config_terms(config, terms, batch.valid, student=reference, perturbed=moved)
+        return torch.stack(list(found.values())).sum()
+
+    delta = pgd(
+        objective,
+        tuple(x.shape),
+        config.pgd,
+        event_dims=view.event_dims,
+        generator=generator,
+        keep=batch.valid,
+        base=x if view.bounded else None,
+        device=x.device,
+    )
+    model.train(was_training)
+    return delta
+
+
+@dataclass
+class DriveLoss:
+    """The loss_fn for fit: L_init terms plus the active dependability terms and diagnostics.
+
+    With no active term (every lambda 0 or `--losses none`) it computes exactly DCG's
+    supervised loss, touching no random state: DRIVE is then continued DCG training.
+    """
+
+    teacher: DCGModel
+    config: DriveConfig
+    view: View
+
+    def __call__(self, model: DCGModel, batch: Batch) -> dict[str, Tensor]:
+        active = self.config.active
+        x = self.view.start(batch)
+        output = model(self.view.embed(x, batch.valid), batch.signals, batch.valid)
+        terms = supervised_terms(output, model.normalise(batch.targets))
+        if not active:
+            return terms
+        teacher = perturbed = None
+        if {"ci", "co"} & set(active):
+            with torch.no_grad():
+                teacher = self.teacher(batch.images, batch.signals, batch.valid)
+        chosen = tuple(t for t in PERTURBED if t in active)
+        if chosen:
+            delta = attack(model, self.view, x, batch, chosen, self.config)
+            moved = self.view.embed(x + delta, batch.valid)
+            perturbed = model(moved, batch.signals, batch.valid)
+        terms.update(
+            config_terms(
+                self.config,
+                active,
+                batch.valid,
+                student=output,
+                teacher=teacher,
+                perturbed=perturbed,
+            )
+        )
+        if teacher is not None:
+            terms["topk_teacher"] = topk_overlap(
+                teacher.concepts, output.concepts, self.config.k1, batch.valid
+            )
+        if perturbed is not None:
+            terms["topk_pgd"] = topk_overlap(
+                output.concepts, perturbed.concepts, self.config.k2, batch.valid
+            )
+        return terms
+
+
+def dependability_metrics(
+    model: DCGModel,
+    teacher: DCGModel,
+    data: SplitData,
+    view: View,
+    config: DriveConfig,
+    *,
+    seed: int,
+) -> dict[str, float]:
+    """All four terms and the top-k overlaps (teacher vs model on x; model on x vs x + PGD)
+    over a split, frame-weighted, under an attack on Si + So with its own seeded generator."""
+    was_training = model.training
+    model.eval()
+    generator = torch.Generator().manual_seed(seed)
+    sums = dict.fromkeys((*LOSS_NAMES, "topk_teacher", "topk_pgd"), 0.0)
+    frames = 0
+    device = teacher.g.text.device
+    for batch in batches(data, config.batch_size):
+        batch = batch.to(device)
+        x = view.start(batch)
+        delta = attack(model, view, x, batch, PERTURBED, config, generator)
+        with torch.no_grad():
+            clean = model(view.embed(x, batch.valid), batch.signals, batch.valid)
+            moved = model(view.embed(x + delta, batch.valid), batch.signals, batch.valid)
+            reference = teacher(batch.images, batch.signals, batch.valid)
+        found = config_terms(
+            config, LOSS_NAMES, batch.valid, student=clean, teacher=reference, perturbed=moved
+        )
+        found["topk_teacher"] = topk_overlap(
+            reference.concepts, clean.concepts, config.k1, batch.valid
+        )
+        found["topk_pgd"] = topk_overlap(clean.concepts, moved.concepts, config.k2, batch.valid)
+        count = int(batch.valid.sum())
+        frames += count
+        for name, value in found.items():
+            sums[name] += float(value) * count
+    model.train(was_training)
+    return {name: value / max(frames, 1) for name, value in sums.items()}
+
+
+@dataclass
+class EpochMetrics:
+    """fit's epoch_metrics hook: validation dependability and the DRIVE total."""
+
+    teacher: DCGModel
+    data: SplitData
+    view: View
+    config: DriveConfig
+
+    def __call__(self, model: DCGModel, row: dict) -> dict[str, float]:
+        seed = self.config.seed + VAL_SEED_OFFSET
+        found = dependability_metrics(
+            model, self.teacher, self.data, self.view, self.config, seed=seed
+        )
+        total = row["val_loss"] + sum(self.config.weight(t) * found[t] for t in self.config.active)
+        return {**{f"val_{k}": v for k, v in found.items()}, TOTAL: total}
+
+
+@torch.no_grad()
+def noise_overlap(model: DCGModel, clean: SplitData, noisy: SplitData, k: int) -> float:
+    """V_k between g(x) and g(x_sigma) over the frames of a split whose image decoded."""
+    keep = torch.from_numpy(clean.image_ok)
+    device = model.g.text.device
+    total, frames = 0.0, 0
+    for start in range(0, clean.rows, 4096):
+        rows = slice(start, start + 4096)
+        a = model.g(torch.from_numpy(np.asarray(clean.images[rows], np.float32)).to(device))
+        b = model.g(torch.from_numpy(np.asarray(noisy.images[rows], np.float32)).to(device))
+        ok = keep[rows].to(device)
+        count = int(ok.sum())
+        total += float(topk_overlap(a, b, k, ok)) * count
+        frames += count
+    return total / max(frames, 1)
+
+
+@dataclass
+class DriveResult:
+    """What train_drive made or found, with MAE and top-k overlap beside the teacher's."""
+
+    run_id: str
+    path: Path
+    cache_hit: bool
+    teacher: str
+    inputs: TrainInputs
+    config: DriveConfig
+    best_epoch: int
+    epochs: int
+    resumed_from: int
+    summary: dict[str, dict[str, float]]
+    dependability: dict
+
+    def lines(self) -> list[str]:
+        """The run summary as printable lines (the CLI prints them)."""
+        state = "cache hit" if self.cache_hit else "trained"
+        if self.resumed_from and not self.cache_hit:
+            state = f"resumed from epoch {self.resumed_from} and trained"
+        dep = self.dependability
+        out = [
+            f"{state}: run {self.run_id} (drive, teacher dcg run {self.teacher})",
+            f"path: {self.path}",
+            f"losses: {','.join(self.config.losses) or 'none'}; "
+            f"best epoch {self.best_epoch} of {self.epochs}",
+            "validation      DRIVE MAE   DCG MAE   ratio   train-mean MAE",
+        ]
+        for name, row in self.summary.items():
+            out.append(
+                f"{name:<14} {row['val_mae']:>10.3f} {row['teacher_val_mae']:>9.3f} "
+                f"{row['mae_ratio']:>7.3f} {row['baseline_mae']:>16.3f}"
+            )
+        pgd_row = dep["pgd"]
+        out.append(
+            f"top-{dep['k2']} overlap (validation)      DRIVE    DCG"
+            f"\n  PGD {pgd_row['space']} {pgd_row['norm']} eps {pgd_row['eps']:<8g}"
+            f"{pgd_row['student']:>9.3f} {pgd_row['teacher']:>6.3f}"
+        )
+        for sigma, row in dep["noise"].items():
+            out.append(f"  P1 noise sigma {sigma:<14}{row['student']:>9.3f} {row['teacher']:>6.3f}")
+        out.append(f"teacher-student top-{dep['k1']} overlap (clean): {dep['topk_teacher']:.3f}")
+        return out
+
+
+def _summary(history: list[dict], best: int, teacher_summary: dict) -> dict:
+    row = next(r for r in history if r["epoch"] == best)
+    out = {}
+    for name, theirs in teacher_summary.items():
+        mae = row[f"val_{name}_mae"]
+        out[name] = {
+            "val_mae": mae,
+            "teacher_val_mae": theirs["val_mae"],
+            "mae_ratio": mae / theirs["val_mae"] if theirs["val_mae"] else float("nan"),
+            "baseline_mae": row[f"baseline_{name}_mae"],
+            "val_rmse": row[f"val_{name}_rmse"],
+            "val_bias": row[f"val_{name}_bias"],
+        }
+    return out
+
+
+def _dependability(ws, inputs, student, teacher, val, view, config) -> dict:
+    seed = config.seed + VAL_SEED_OFFSET
+    mine = dependability_metrics(student, teacher, val, view, config, seed=seed)
+    theirs = dependability_metrics(teacher, teacher, val, view, config, seed=seed)
+    noise = {}
+    sigmas = ws.manifest(embed.KIND, inputs.embeddings).extra.get("sigmas", [])
+    for sigma in sigmas:
+        noisy = dcg.load_data(ws, inputs, VALIDATION, student.spec.max_steps, sigma)
+        noise[f"{sigma:g}"] = {
+            "student": noise_overlap(student, val, noisy, config.k2),
+            "teacher": noise_overlap(teacher, val, noisy, config.k2),
+        }
+    return {
+        "split": VALIDATION,
+        "k1": config.k1,
+        "k2": config.k2,
+        "topk_teacher": mine["topk_teacher"],
+        "pgd": {
+            "space": config.pgd_space,
+            "norm": config.pgd.ball,
+            "eps": config.pgd_eps,
+            "student": mine["topk_pgd"],
+            "teacher": theirs["topk_pgd"],
+        },
+        "noise": noise,
+        "terms": {t: mine[t] for t in LOSS_NAMES},
+    }
+
+
+def _finished(ws: Workspace, run_id: str) -> DriveResult:
+    extra = ws.manifest(runs.KIND, run_id).extra
+    saved = runs.read_config(ws.path(runs.KIND, run_id))
+    return DriveResult(
+        run_id=run_id,
+        path=ws.path(runs.KIND, run_id),
+        cache_hit=True,
+        teacher=saved["teacher"],
+        inputs=TrainInputs(**saved["inputs"]),
+        config=replace(DriveConfig(), **_drive_fields(saved["drive"])),
+        best_epoch=extra["best_epoch"],
+        epochs=extra["epochs"],
+        resumed_from=extra["epochs"],
+        summary=extra["summary"],
+        dependability=extra["dependability"],
+    )
+
+
+def _drive_fields(saved: dict) -> dict:
+    return {**saved, "losses": tuple(saved["losses"])}
+
+
+def build_student(trained: dcg.TrainedModel, config: DriveConfig) -> DCGModel:
+    """A trainable copy of the teacher's checkpoint with the adapter added (seeded init)."""
+    student = model_from_checkpoint(trained.checkpoint).to(trained.model.g.text.device)
+    torch.manual_seed(config.seed)
+    if config.adapter_hidden:
+        student.add_adapter(config.adapter_hidden)
+    return student.train()
+
+
+def train_drive(
+    ws: Workspace,
+    *,
+    from_run: str = LATEST,
+    preset: str = "paper",
+    config: DriveConfig | None = None,
+    name: str | None = None,
+) -> DriveResult:
+    """Fine-tune DRIVE from a finished DCG run and publish it; see the module docstring.
+
+    config: the settings (default: the preset's). The same teacher and settings give the same
+    run id: a finished run is a cache hit, an interrupted one continues from its last epoch.
+    """
+    if name is not None:
+        check_name(name)
+    if config is None:
+        if preset not in PRESETS:
+            raise UsageError(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
+        config = PRESETS[preset]
+    teacher_id = resolve_teacher(ws, from_run)
+    trained = dcg.load_trained(ws, teacher_id, device=config.device)
+    config = config.validate(trained.model.spec.concepts)
+    inputs = trained.inputs
+    run_id = runs.run_id(STAGE, {**inputs.ids(), "teacher": teacher_id}, config.id_params())
+    return dcg.cached_or_trained(
+        ws, run_id, name, _finished, lambda: _train(ws, run_id, trained, config)
+    )
+
+
+def _views(ws: Workspace, trained: dcg.TrainedModel, config: DriveConfig, train, val):
+    if config.pgd_space == "embedding":
+        return EmbeddingView(), EmbeddingView(), None
+    clip = load_view_clip(trained.inputs, ws, config.device, config.finetune_clip)
+    tower = image_tower(clip) if config.finetune_clip else None
+    return (
+        pixel_view(ws, trained.inputs, train, clip),
+        pixel_view(ws, trained.inputs, val, clip),
+        tower,
+    )
+
+
+def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveConfig):
+    if config.num_threads:
+        torch.set_num_threads(config.num_threads)
+    device = resolve_device(config.device)
+    inputs = trained.inputs
+    max_steps = trained.model.spec.max_steps
+    train = dcg.load_data(ws, inputs, TRAIN, max_steps)
+    val = dcg.load_data(ws, inputs, VALIDATION, max_steps)
+    teacher = trained.model.frozen_copy()
+    student = build_student(trained, config)
+    train_view, val_view, tower = _views(ws, trained, config, train, val)
+    if tower is not None:
+        student.add_module(CLIP_TOWER, tower)  # its weights train and travel in checkpoints
+    teacher_config = trained.checkpoint.get("config") or {}
+    fit_config = replace(trained.config, **_fit_fields(config))
+    weights = {
+        **trained.config.loss_weights,
+        **{t: config.weight(t) for t in config.active},
+    }
+    meta = {
+        "stage": STAGE,
+        "run_id": run_id,
+        "teacher": trained.run_id,
+        "config": {**teacher_config, **config.id_params()},
+        "drive": config.id_params(),
+        "teacher_config": teacher_config,
+        "inputs": inputs.to_dict(),
+    }
+    teacher_extra = ws.manifest(runs.KIND, trained.run_id).extra
+    with ws.publishing(
+        runs.KIND,
+        run_id,
+        inputs={**inputs.ids(), "teacher": trained.run_id},
+        parameters={"stage": STAGE, **config.id_params()},
+        schema_version=runs.SCHEMA_VERSION,
+    ) as (staging, manifest):
+        runs.write_config(staging, {**meta, "model": student.spec.to_dict()})
+        outcome = fit(
+            student,
+            train,
+            val,
+            fit_config,
+            staging,
+            device=device,
+            meta=meta,
+            loss_fn=DriveLoss(teacher, config, train_view),
+            weights=weights,
+            epoch_metrics=EpochMetrics(teacher, val, val_view, config),
+        )
+        best = load_checkpoint(staging / runs.BEST_CHECKPOINT, device)
+        student.load_state_dict(best["model"])
+        summary = _summary(outcome.history, outcome.best_epoch, teacher_extra["summary"])
+        dependability = _dependability(ws, inputs, student, teacher, val, val_view, config)
+        manifest.extra = {
+            "stage": STAGE,
+            "teacher": trained.run_id,
+            "best_epoch": outcome.best_epoch,
+            "best_val_loss": outcome.best_val_loss,
+            "selected_by": "val_loss",
+            "epochs": outcome.epochs_done,
+            "summary": summary,
+            "dependability": dependability,
+            "clip": inputs.clip,
+            "clip_untrained": inputs.clip_untrained,
+        }
+    return DriveResult(
+        run_id=run_id,
+        path=ws.path(runs.KIND, run_id),
+        cache_hit=False,
+        teacher=trained.run_id,
+        inputs=inputs,
+        config=config,
+        best_epoch=outcome.best_epoch,
+        epochs=outcome.epochs_done,
+        resumed_from=outcome.resumed_from,
+        summary=summary,
+        dependability=dependability,
+    )
+
+
+def _fit_fields(config: DriveConfig) -> dict:
+    """The optimisation settings the shared loop reads, from DRIVE's config."""
+    names = ("lr", "weight_decay", "batch_size", "epochs", "seed", "device", "num_threads")
+    return {name: getattr(config, name) for name in names}

@@ -1,0 +1,1 @@
+"""`pipeline evaluate`: the perturbation grid, its metrics, the results rows."""
