@@ -20,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.clip.check import CheckResult, check_clip
-from pipeline.clip.models import TINY
+from pipeline.clip.source import TINY
 from pipeline.clip.train import train_clip
 from pipeline.core.workspace import Workspace
 from pipeline.demo import prepare_scenes

@@ -31,7 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.clip.models import ClipModel, load_clip
 from pipeline.core.workspace import Workspace
-from pipeline.embed.stage import FrameDataset, embed_images
+from pipeline.embed.frames import FrameDataset
+from pipeline.embed.stage import embed_images
 from pipeline.prepare import format as fmt
 from tests.dataset_factory import make_dataset
 

@@ -27,7 +27,9 @@ from training.data import epoch_order
 from training.dcg.config import preset_config
 from training.dcg.train import load_data, load_trained, train_dcg
 from training.drive.config import drive_config
-from training.drive.train import DriveLoss, EpochMetrics, build_student, resolve_teacher
+from training.drive.objective import DriveLoss
+from training.drive.train import build_student, resolve_teacher
+from training.drive.validation import EpochMetrics
 from training.drive.views import EmbeddingView
 from training.inputs import TRAIN, VALIDATION
 from training.loop import supervised_loss, train_epoch, validation_metrics

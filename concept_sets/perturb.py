@@ -225,24 +225,29 @@ def perturb_sets(
             wordnet = load_wordnet(wordnet_source)
             finder = SynonymFinder(wordnet)
         made = perturb_statements(parent.statements, rate=r, seed=seed, finder=finder)
-        changed = {c.line for c in made.changes}
-        published = publish_set(
-            ws,
-            made.statements,
-            operation=OP_PERTURB,
-            parent=parent.id,
-            parameters=params,
-            provenance=[{"parent_line": i, "changed": i in changed} for i in range(1, k + 1)],
-            details={
-                "changes": [asdict(c) for c in made.changes],
-                "passed_over": made.passed_over,
-                "wordnet": wordnet.describe(),
-                "derivation": derivation,
-            },
-            name=alias,
-        )
-        log.debug("perturbed %s at rate %g (seed %d): %s", parent.id, r, seed, published.id)
-        results.append(
-            PerturbResult(r, seed, parent.id, published.id, len(changed), k, False, alias)
-        )
+        published = _publish_perturbed(ws, parent, made, params, derivation, wordnet, alias)
+        log.debug("perturbed %s at rate %g (seed %d): %s", parent.id, r, seed, published)
+        changed = len({c.line for c in made.changes})
+        results.append(PerturbResult(r, seed, parent.id, published, changed, k, False, alias))
     return results
+
+
+def _publish_perturbed(ws, parent, made, params: dict, derivation: str, wordnet, alias) -> str:
+    """Publish one perturbed set with its per-line provenance and changes; returns its id."""
+    changed = {c.line for c in made.changes}
+    k = len(parent.statements)
+    return publish_set(
+        ws,
+        made.statements,
+        operation=OP_PERTURB,
+        parent=parent.id,
+        parameters=params,
+        provenance=[{"parent_line": i, "changed": i in changed} for i in range(1, k + 1)],
+        details={
+            "changes": [asdict(c) for c in made.changes],
+            "passed_over": made.passed_over,
+            "wordnet": wordnet.describe(),
+            "derivation": derivation,
+        },
+        name=alias,
+    ).id

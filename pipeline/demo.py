@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 from concept_sets.perturb import perturb_sets
 from concept_sets.registry import resolve_set
 from pipeline.clip.check import CheckResult, check_clip
-from pipeline.clip.train import ClipTrainResult, TrainConfig, train_clip
+from pipeline.clip.train import ClipTrainResult, train_clip
+from pipeline.clip.train_config import TrainConfig
 from pipeline.core.workspace import Workspace
 from pipeline.embed.stage import embed
 from pipeline.prepare.segment import PrepareConfig

@@ -19,7 +19,8 @@ import numpy as np
 from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import discover_dir
 from pipeline.core.workspace import MANIFEST, Workspace
-from pipeline.synthetic.generate import generate_synthetic, save_array
+from pipeline.synthetic.generate import generate_synthetic
+from pipeline.synthetic.segment import save_array
 
 # Array pairs a damage helper can target, by signal name.
 SIGNALS = {

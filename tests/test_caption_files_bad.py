@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.clip.captions import load_caption_file
-from pipeline.clip.train import parse_views, view_problems
+from pipeline.clip.train_config import parse_views, view_problems
 from pipeline.core.errors import InputDataError, UsageError
 from pipeline.core.workspace import Workspace
 from pipeline.prepare import format as fmt

@@ -23,7 +23,8 @@ from pipeline.clip.check import (
     score_attributes,
     store_results,
 )
-from pipeline.clip.train import TrainConfig, train_clip
+from pipeline.clip.train import train_clip
+from pipeline.clip.train_config import TrainConfig
 from pipeline.core.errors import InputDataError, NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
 from pipeline.results.query import run_query

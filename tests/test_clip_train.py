@@ -15,13 +15,18 @@ import torch
 from typer.testing import CliRunner
 
 from pipeline.cli import app
+from pipeline.clip import fit
 from pipeline.clip import train as clip_train
 from pipeline.clip.captions import FrameCaptions
-from pipeline.clip.models import load_clip, resolve_clip
-from pipeline.clip.train import TrainConfig, train_clip, warmup_cosine
+from pipeline.clip.fit import warmup_cosine
+from pipeline.clip.models import load_clip
+from pipeline.clip.source import resolve_clip
+from pipeline.clip.train import train_clip
+from pipeline.clip.train_config import TrainConfig
 from pipeline.core.errors import InputDataError, NotFoundError, UsageError
 from pipeline.core.workspace import Workspace, artifact_id
-from pipeline.embed.stage import embed, load_text_embeddings
+from pipeline.embed.readers import load_text_embeddings
+from pipeline.embed.stage import embed
 from pipeline.prepare import format as fmt
 from tests.dataset_factory import make_dataset
 
@@ -179,7 +184,7 @@ def test_interrupted_training_resumes_to_the_same_weights(
     straight_ws, _, straight = trained
     resumed_ws = Workspace(tmp_path / "b")
     dataset_id = make_scene_dataset(resumed_ws)
-    real_evaluate = clip_train.evaluate
+    real_evaluate = fit.evaluate
     calls = []
 
     def stop_in_the_last_epoch(*args, **kwargs):
@@ -188,22 +193,22 @@ def test_interrupted_training_resumes_to_the_same_weights(
             raise KeyboardInterrupt
         return real_evaluate(*args, **kwargs)
 
-    monkeypatch.setattr(clip_train, "evaluate", stop_in_the_last_epoch)
+    monkeypatch.setattr(fit, "evaluate", stop_in_the_last_epoch)
     with pytest.raises(KeyboardInterrupt):
         train_clip(resumed_ws, dataset=dataset_id, config=FAST, device="cpu")
     assert not resumed_ws.exists("clip", straight.clip_id)
     state = resumed_ws.staging_path("clip", straight.clip_id) / ".resume" / "state.pt"
     assert state.is_file()
 
-    monkeypatch.setattr(clip_train, "evaluate", real_evaluate)
+    monkeypatch.setattr(fit, "evaluate", real_evaluate)
     epochs_run = []
-    real_for_epoch = clip_train.FrameCaptions.for_epoch
+    real_for_epoch = FrameCaptions.for_epoch
 
     def record(self, epoch, *args, **kwargs):
         epochs_run.append(epoch)
         return real_for_epoch(self, epoch, *args, **kwargs)
 
-    monkeypatch.setattr(clip_train.FrameCaptions, "for_epoch", record)
+    monkeypatch.setattr(FrameCaptions, "for_epoch", record)
     resumed = train_clip(resumed_ws, dataset=dataset_id, config=FAST, device="cpu")
     assert resumed.clip_id == straight.clip_id
     assert sorted({e for e in epochs_run if isinstance(e, int)}) == list(range(1, FAST.epochs))
@@ -296,7 +301,7 @@ def test_text_features_ignore_the_cut_padding():
     tokens = clip.tokenizer(["a photo of a highway at night", "a photo of a road"])
     assert int((tokens != 0).sum(1).max()) < tokens.shape[1] // 2
     full = clip.model.encode_text(tokens, normalize=True)
-    assert torch.allclose(clip_train._text_features(clip, tokens), full, atol=1e-5)
+    assert torch.allclose(fit._text_features(clip, tokens), full, atol=1e-5)
 
 
 def test_bad_dataset_and_init(ws: Workspace, tmp_path: Path):

@@ -20,6 +20,7 @@ from concept_sets.perturb import perturb_sets
 from pipeline.cli import app
 from pipeline.core.errors import InputDataError, NotFoundError, UsageError
 from pipeline.core.workspace import ALIASES, MANIFEST, Workspace, check_name
+from pipeline.embed import cache, readers
 from pipeline.embed import stage as embed
 from pipeline.results import tables as res
 from tests.test_train_data import Toy, toy_workspace
@@ -27,7 +28,8 @@ from training import runs
 from training.dcg.config import preset_config
 from training.dcg.train import train_dcg
 from training.drive.config import drive_config
-from training.evaluate.stage import EvalGrid, evaluate_run
+from training.evaluate.grid import EvalGrid
+from training.evaluate.stage import evaluate_run
 
 runner = CliRunner()
 SMALL = {"train": 4, "validation": 2, "test": 2}
@@ -159,7 +161,7 @@ def test_unreadable_results_table_names_the_file(toy, keep):
 
 
 def _image_dir(toy: Toy) -> Path:
-    return toy.ws.path(embed.KIND, toy.embeddings)
+    return toy.ws.path(cache.KIND, toy.embeddings)
 
 
 @pytest.mark.parametrize(
@@ -172,7 +174,7 @@ def _image_dir(toy: Toy) -> Path:
 )
 def test_damaged_image_array_stops_training_with_the_fix(toy, damage, needle):
     toy = toy[0]
-    path = _image_dir(toy) / embed.image_file("train")
+    path = _image_dir(toy) / cache.image_file("train")
     damage(path)
     with pytest.raises(InputDataError) as info:
         _train(toy, seed=1)
@@ -183,20 +185,20 @@ def test_damaged_image_array_stops_training_with_the_fix(toy, damage, needle):
 
 def test_damaged_text_array_and_index(toy):
     toy = toy[0]
-    text = toy.ws.path(embed.KIND, toy.text) / embed.TEXT_FILE
+    text = toy.ws.path(cache.KIND, toy.text) / cache.TEXT_FILE
     text.write_bytes(b"garbage that is no .npy")
     with pytest.raises(InputDataError, match=r"text\.npy is damaged.*pickled"):
-        embed.load_text_embeddings(toy.ws, toy.text)
+        readers.load_text_embeddings(toy.ws, toy.text)
     np.save(text, np.array([{"a": 1}], dtype=object), allow_pickle=True)
     with pytest.raises(InputDataError, match=r"text\.npy is damaged.*Python objects"):
-        embed.load_text_embeddings(toy.ws, toy.text)
+        readers.load_text_embeddings(toy.ws, toy.text)
     np.save(text, np.zeros(3, np.float16))
     with pytest.raises(InputDataError, match="1-D array"):
-        embed.load_text_embeddings(toy.ws, toy.text)
-    index = _image_dir(toy) / embed.index_file("train")
+        readers.load_text_embeddings(toy.ws, toy.text)
+    index = _image_dir(toy) / cache.index_file("train")
     index.write_bytes(b"not parquet at all")
     with pytest.raises(InputDataError, match=r"train\.parquet is damaged"):
-        embed.load_index(toy.ws, toy.embeddings, "train")
+        readers.load_index(toy.ws, toy.embeddings, "train")
 
 
 # 5. Damaged run files.

@@ -19,12 +19,9 @@ from pipeline.clip.models import load_clip
 from pipeline.core.errors import InputDataError, PipelineError
 from pipeline.core.workspace import Workspace
 from pipeline.embed import stage as embed_module
-from pipeline.embed.stage import (
-    JPEG_UNDECODABLE,
-    FrameDataset,
-    embed,
-    embed_images,
-    image_file,
+from pipeline.embed.cache import JPEG_UNDECODABLE, image_file
+from pipeline.embed.frames import FrameDataset
+from pipeline.embed.readers import (
     load_image_embeddings,
     load_index,
     load_text_embeddings,
@@ -32,6 +29,7 @@ from pipeline.embed.stage import (
     resolve_image_cache,
     text_cache_for,
 )
+from pipeline.embed.stage import embed, embed_images
 from pipeline.prepare import format as fmt
 from tests.dataset_factory import make_dataset
 
@@ -253,7 +251,7 @@ def test_bad_input_is_a_one_line_error(tmp_path, monkeypatch, extra, code, needl
     ws = Workspace(tmp_path / "ws")
     make_dataset(ws, frames_per_split=2)
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setattr("pipeline.clip.models._cached_tag_file", lambda cfg: None)
+    monkeypatch.setattr("pipeline.clip.source._cached_tag_file", lambda cfg: None)
     checkpoint = tmp_path / "not-clip.pt"
     torch.save({"fc.weight": torch.zeros(2, 2)}, checkpoint)
     replace = {"NONCLIP": str(checkpoint)}

@@ -7,8 +7,10 @@ import json
 import pytest
 import torch
 
-from pipeline.clip import models as clip_models
-from pipeline.clip.models import load_clip, resolve_clip, save_clip_dir
+from pipeline.clip import source as clip_source
+from pipeline.clip.models import load_clip, save_clip_dir
+from pipeline.clip.source import resolve_clip
+from pipeline.core import devices
 from pipeline.core.errors import InputDataError, OfflineError, UsageError
 from pipeline.core.workspace import Workspace
 
@@ -84,13 +86,13 @@ def test_unknown_models_and_tags_are_usage_errors():
     with pytest.raises(UsageError, match="no pretrained tag 'bogus'"):
         resolve_clip("ViT-B-32:bogus")
     with pytest.raises(UsageError, match="--clip-checkpoint goes with an architecture"):
-        resolve_clip("ViT-B-32:openai", checkpoint=clip_models.CONFIG_DIR / "tiny.json")
+        resolve_clip("ViT-B-32:openai", checkpoint=clip_source.CONFIG_DIR / "tiny.json")
 
 
 def test_missing_pretrained_weights_offline_name_the_way_out(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setattr(clip_models, "URL_CACHE", tmp_path / "clip-cache")
-    monkeypatch.setattr(clip_models, "_cached_tag_file", lambda cfg: None)
+    monkeypatch.setattr(clip_source, "URL_CACHE", tmp_path / "clip-cache")
+    monkeypatch.setattr(clip_source, "_cached_tag_file", lambda cfg: None)
     with pytest.raises(OfflineError) as caught:
         resolve_clip("ViT-B-32:openai")
     message = str(caught.value)
@@ -109,10 +111,10 @@ def test_local_dir_and_workspace_clip_artefacts_load_the_same_model(tiny, tmp_pa
     ):
         save_clip_dir(tiny, staging)
     source = resolve_clip("clip:abc", ws=ws)
-    recorded = ws.manifest("clip", "abc123").files[clip_models.WEIGHT_FILES[0]]["sha256"]
+    recorded = ws.manifest("clip", "abc123").files[clip_source.WEIGHT_FILES[0]]["sha256"]
     assert source.name == "clip:abc123" and source.weights_hash == recorded
     assert torch.allclose(_texts(load_clip(source)), _texts(tiny))
-    config = json.loads((folder / clip_models.OPEN_CLIP_CONFIG).read_text())
+    config = json.loads((folder / clip_source.OPEN_CLIP_CONFIG).read_text())
     assert config["model_cfg"]["embed_dim"] == tiny.source.model_cfg["embed_dim"]
 
 
@@ -122,18 +124,18 @@ def test_local_dir_and_workspace_clip_artefacts_load_the_same_model(tiny, tmp_pa
 )
 def test_a_device_that_is_not_a_device_is_a_usage_error(device, needle):
     with pytest.raises(UsageError, match=needle):
-        clip_models.resolve_device(device)
+        devices.resolve_device(device)
 
 
 def test_every_stage_takes_the_same_device_forms(monkeypatch):
     from training.dcg.config import DCGConfig
 
-    assert clip_models.resolve_device("cpu") == torch.device("cpu")
+    assert devices.resolve_device("cpu") == torch.device("cpu")
     DCGConfig(device="cuda:1").validate()
     with pytest.raises(UsageError, match="cuda:N"):
         DCGConfig(device="cuda:x").validate()
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
     with pytest.raises(UsageError, match="has 1 GPU"):
-        clip_models.resolve_device("cuda:1")
-    assert clip_models.resolve_device("cuda:0") == torch.device("cuda:0")
+        devices.resolve_device("cuda:1")
+    assert devices.resolve_device("cuda:0") == torch.device("cuda:0")

@@ -24,13 +24,14 @@ from concept_sets import registry
 from pipeline.cli import app
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace, artifact_id
-from pipeline.embed import stage as embed
+from pipeline.embed import cache, readers
 from pipeline.results import tables as res
 from tests.test_train_data import _identity, _model_extra, toy_workspace
 from training.dcg.config import preset_config
 from training.dcg.train import load_data, load_trained, train_dcg
 from training.drive.config import drive_config
 from training.drive.train import train_drive
+from training.evaluate.grid import EvalGrid
 from training.evaluate.metrics import error_metrics, topk_overlap
 from training.evaluate.perturbations import (
     DEFAULT_P1,
@@ -40,7 +41,7 @@ from training.evaluate.perturbations import (
     check_levels,
     with_parameter_noise,
 )
-from training.evaluate.stage import EvalGrid, RunEvaluation, evaluate, evaluate_run, latest_runs
+from training.evaluate.stage import RunEvaluation, evaluate, evaluate_run, latest_runs
 
 runner = CliRunner()
 SMALL = {"train": 4, "validation": 2, "test": 2}
@@ -63,27 +64,27 @@ class EvalToy:
 
 def _noisy_cache(ws: Workspace, clean_id: str, sigmas: tuple[float, ...]) -> str:
     """A copy of an image cache that also holds noisy variants at the given sigmas."""
-    source = ws.path(embed.KIND, clean_id)
-    extra = ws.manifest(embed.KIND, clean_id).extra
-    params = {"content": embed.IMAGE, "clip": _identity("toy-clip"), "sigmas": list(sigmas)}
-    image_id = artifact_id(embed.KIND, {"dataset": extra["dataset"]}, params, 1)
+    source = ws.path(cache.KIND, clean_id)
+    extra = ws.manifest(cache.KIND, clean_id).extra
+    params = {"content": cache.IMAGE, "clip": _identity("toy-clip"), "sigmas": list(sigmas)}
+    image_id = artifact_id(cache.KIND, {"dataset": extra["dataset"]}, params, 1)
     rng = np.random.default_rng(11)
     with ws.publishing(
-        embed.KIND,
+        cache.KIND,
         image_id,
         inputs={"dataset": extra["dataset"]},
         parameters=params,
-        schema_version=embed.SCHEMA_VERSION,
+        schema_version=cache.SCHEMA_VERSION,
     ) as (staging, manifest):
-        shutil.copytree(source / embed.INDEX_DIR, staging / embed.INDEX_DIR)
-        (staging / embed.IMAGE_DIR).mkdir()
+        shutil.copytree(source / cache.INDEX_DIR, staging / cache.INDEX_DIR)
+        (staging / cache.IMAGE_DIR).mkdir()
         for split in extra["splits"]:
-            clean = np.load(source / embed.image_file(split)).astype(np.float32)
-            np.save(staging / embed.image_file(split), clean.astype(embed.DTYPE))
+            clean = np.load(source / cache.image_file(split)).astype(np.float32)
+            np.save(staging / cache.image_file(split), clean.astype(cache.DTYPE))
             for sigma in sigmas:
                 noisy = clean + 3 * sigma * rng.normal(size=clean.shape)
                 noisy /= np.linalg.norm(noisy, axis=1, keepdims=True)
-                np.save(staging / embed.image_file(split, sigma), noisy.astype(embed.DTYPE))
+                np.save(staging / cache.image_file(split, sigma), noisy.astype(cache.DTYPE))
         manifest.extra = {**extra, "sigmas": list(sigmas)}
     return image_id
 
@@ -102,20 +103,20 @@ def _perturbed_set(ws: Workspace, base: str, text_id: str, rate: float) -> str:
         parent=base,
         parameters={"rate": rate, "seed": 0, "count": changed},
     ).id
-    text = embed.load_text_embeddings(ws, text_id).float().numpy().copy()
+    text = readers.load_text_embeddings(ws, text_id).float().numpy().copy()
     text[:changed] += np.random.default_rng(changed).normal(scale=0.5, size=text[:changed].shape)
     text /= np.linalg.norm(text, axis=1, keepdims=True)
-    perturbed_text = embed.text_cache_id(set_id, _identity("toy-clip"))
-    params = {"content": embed.TEXT, "clip": _identity("toy-clip")}
+    perturbed_text = cache.text_cache_id(set_id, _identity("toy-clip"))
+    params = {"content": cache.TEXT, "clip": _identity("toy-clip")}
     with ws.publishing(
-        embed.KIND,
+        cache.KIND,
         perturbed_text,
         inputs={"concepts": set_id},
         parameters=params,
-        schema_version=embed.SCHEMA_VERSION,
+        schema_version=cache.SCHEMA_VERSION,
     ) as (staging, manifest):
-        np.save(staging / embed.TEXT_FILE, text.astype(embed.DTYPE))
-        manifest.extra = {**_model_extra("toy-clip"), "content": embed.TEXT, "concept_set": set_id}
+        np.save(staging / cache.TEXT_FILE, text.astype(cache.DTYPE))
+        manifest.extra = {**_model_extra("toy-clip"), "content": cache.TEXT, "concept_set": set_id}
     return set_id
 
 

@@ -23,7 +23,7 @@ from pipeline.prepare import stage as prepare_module
 from pipeline.prepare.segment import PrepareConfig
 from pipeline.prepare.sources import SourceSpec
 from pipeline.prepare.stage import merge_parts, prepare
-from pipeline.synthetic.generate import save_array
+from pipeline.synthetic.segment import save_array
 from tests import factories
 
 SMALL = PrepareConfig(

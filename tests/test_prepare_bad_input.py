@@ -23,7 +23,7 @@ from pipeline.prepare import format as fmt
 from pipeline.prepare.segment import PrepareConfig
 from pipeline.prepare.sources import FINGERPRINT_EDGE_BYTES, SourceSpec, dir_fingerprint
 from pipeline.prepare.stage import prepare
-from pipeline.synthetic.generate import save_array
+from pipeline.synthetic.segment import save_array
 from tests import factories
 from tests.test_prepare import prepare_with_options
 

@@ -20,7 +20,7 @@ import torch
 from concept_sets import registry
 from pipeline.core.errors import InputDataError, NotFoundError
 from pipeline.core.workspace import Workspace, artifact_id
-from pipeline.embed import stage as embed
+from pipeline.embed import cache
 from pipeline.prepare import format as fmt
 from training.data import batches, epoch_order, load_split, segment_bounds, signal_stats
 from training.inputs import TrainInputs, resolve_inputs, split_images
@@ -116,17 +116,17 @@ def publish_image_cache(
 ) -> str:
     """An image cache of the toy dataset: embeddings encode the frame's normalised signals."""
     dirs = _directions(TOY_DIM)
-    params = {"content": embed.IMAGE, "clip": _identity(clip), "noise": noise}
-    image_id = artifact_id(embed.KIND, {"dataset": dataset_id}, params, embed.SCHEMA_VERSION)
+    params = {"content": cache.IMAGE, "clip": _identity(clip), "noise": noise}
+    image_id = artifact_id(cache.KIND, {"dataset": dataset_id}, params, cache.SCHEMA_VERSION)
     rng = np.random.default_rng(7)
     dataset_dir = ws.path(fmt.KIND, dataset_id)
     splits = {}
     with ws.publishing(
-        embed.KIND,
+        cache.KIND,
         image_id,
         inputs={"dataset": dataset_id},
         parameters=params,
-        schema_version=embed.SCHEMA_VERSION,
+        schema_version=cache.SCHEMA_VERSION,
     ) as (staging, manifest):
         for split in fmt.SPLITS:
             if not fmt.split_shards(dataset_dir, split):
@@ -138,8 +138,8 @@ def publish_image_cache(
             scaled = np.nan_to_num((signals - [0.0, 40.0, 25.0]) / [8.0, 15.0, 5.0])
             emb = dirs[3] * 2.0 + scaled @ dirs[:3] + noise * rng.normal(size=(len(table), TOY_DIM))
             emb /= np.linalg.norm(emb, axis=1, keepdims=True)
-            (staging / embed.IMAGE_DIR).mkdir(exist_ok=True)
-            np.save(staging / embed.image_file(split), emb.astype(embed.DTYPE))
+            (staging / cache.IMAGE_DIR).mkdir(exist_ok=True)
+            np.save(staging / cache.image_file(split), emb.astype(cache.DTYPE))
             index = pa.table(
                 {
                     "segment_id": table.column("segment_id"),
@@ -148,14 +148,14 @@ def publish_image_cache(
                     "valid": pa.array([True] * len(table)),
                     "reason": pa.array([None] * len(table), pa.string()),
                 },
-                schema=embed.INDEX_SCHEMA,
+                schema=cache.INDEX_SCHEMA,
             )
-            (staging / embed.INDEX_DIR).mkdir(exist_ok=True)
-            pq.write_table(index, staging / embed.index_file(split))
+            (staging / cache.INDEX_DIR).mkdir(exist_ok=True)
+            pq.write_table(index, staging / cache.index_file(split))
             splits[split] = {"rows": len(table), "invalid": 0}
         manifest.extra = {
             **_model_extra(clip),
-            "content": embed.IMAGE,
+            "content": cache.IMAGE,
             "dataset": dataset_id,
             "splits": splits,
             "sigmas": [],
@@ -168,23 +168,23 @@ def publish_concepts(ws: Workspace, *, size: int = TOY_CONCEPTS, clip: str = "to
     """A concept set of `size` statements and its text embeddings under the toy model."""
     statements = [f"a photo of toy concept {i}" for i in range(size)]
     set_id = registry.publish_set(ws, statements, operation="import").id
-    text_id = embed.text_cache_id(set_id, _identity(clip))
-    if ws.exists(embed.KIND, text_id):
+    text_id = cache.text_cache_id(set_id, _identity(clip))
+    if ws.exists(cache.KIND, text_id):
         return set_id, text_id
     dirs = _directions(TOY_DIM)
     rng = np.random.default_rng(size)
     text = np.concatenate([dirs[:3], rng.normal(size=(size - 3, TOY_DIM))])
     text /= np.linalg.norm(text, axis=1, keepdims=True)
-    params = {"content": embed.TEXT, "clip": _identity(clip)}
+    params = {"content": cache.TEXT, "clip": _identity(clip)}
     with ws.publishing(
-        embed.KIND,
+        cache.KIND,
         text_id,
         inputs={"concepts": set_id},
         parameters=params,
-        schema_version=embed.SCHEMA_VERSION,
+        schema_version=cache.SCHEMA_VERSION,
     ) as (staging, manifest):
-        np.save(staging / embed.TEXT_FILE, text.astype(embed.DTYPE))
-        manifest.extra = {**_model_extra(clip), "content": embed.TEXT, "concept_set": set_id}
+        np.save(staging / cache.TEXT_FILE, text.astype(cache.DTYPE))
+        manifest.extra = {**_model_extra(clip), "content": cache.TEXT, "concept_set": set_id}
     return set_id, text_id
 
 

@@ -15,7 +15,7 @@ import torch
 from concept_sets import registry as concept_registry
 from pipeline.core.errors import InputDataError, NotFoundError
 from pipeline.core.workspace import Workspace
-from pipeline.embed import stage as embed
+from pipeline.embed import cache, readers
 from pipeline.prepare import format as fmt
 
 VALIDATION = "validation"
@@ -51,8 +51,8 @@ class TrainInputs:
 def _image_cache(ws: Workspace, dataset: str | None, embeddings: str | None) -> tuple[str, str]:
     """(dataset id, image cache id): either given, or the newest cache of the chosen dataset."""
     if embeddings is not None:
-        image_id = embed.resolve_image_cache(ws, embeddings)
-        made_from = ws.manifest(embed.KIND, image_id).inputs["dataset"]
+        image_id = readers.resolve_image_cache(ws, embeddings)
+        made_from = ws.manifest(cache.KIND, image_id).inputs["dataset"]
         dataset_id = ws.resolve(fmt.KIND, dataset) if dataset is not None else made_from
         if made_from != dataset_id:
             raise InputDataError(
@@ -63,8 +63,8 @@ def _image_cache(ws: Workspace, dataset: str | None, embeddings: str | None) -> 
     dataset_id = ws.resolve(fmt.KIND, dataset or "latest")
     caches = [
         m.id
-        for m in ws.manifests(embed.KIND)
-        if m.extra.get("content") == embed.IMAGE and m.inputs.get("dataset") == dataset_id
+        for m in ws.manifests(cache.KIND)
+        if m.extra.get("content") == cache.IMAGE and m.inputs.get("dataset") == dataset_id
     ]
     if not caches:
         raise NotFoundError(
@@ -76,22 +76,22 @@ def _image_cache(ws: Workspace, dataset: str | None, embeddings: str | None) -> 
 
 def _text_cache(ws: Workspace, image_id: str, concepts: str) -> tuple[str, str]:
     """(concept set id, text cache id) made with the image cache's CLIP model."""
-    image = ws.manifest(embed.KIND, image_id)
-    if ws.exists(embed.KIND, concepts):
-        text = ws.manifest(embed.KIND, concepts)
-        if text.extra.get("content") == embed.TEXT:
+    image = ws.manifest(cache.KIND, image_id)
+    if ws.exists(cache.KIND, concepts):
+        text = ws.manifest(cache.KIND, concepts)
+        if text.extra.get("content") == cache.TEXT:
             _same_model(text.extra, image.extra, text.inputs["concepts"], image_id)
             return text.inputs["concepts"], text.id
     set_id = concept_registry.resolve_set(ws, concepts)
     others = [
         m
-        for m in ws.manifests(embed.KIND)
-        if m.extra.get("content") == embed.TEXT and m.inputs.get("concepts") == set_id
+        for m in ws.manifests(cache.KIND)
+        if m.extra.get("content") == cache.TEXT and m.inputs.get("concepts") == set_id
     ]
     matching = [m for m in others if m.extra["clip_identity"] == image.extra["clip_identity"]]
     if not matching and others:
         _same_model(others[-1].extra, image.extra, set_id, image_id)
-    return set_id, embed.text_cache_for(ws, image_id, set_id)
+    return set_id, readers.text_cache_for(ws, image_id, set_id)
 
 
 def _same_model(text: dict, image: dict, set_id: str, image_id: str) -> None:
@@ -113,7 +113,7 @@ def resolve_inputs(
     """Turn the user's references into checked ids (see the module docstring)."""
     dataset_id, image_id = _image_cache(ws, dataset, embeddings)
     set_id, text_id = _text_cache(ws, image_id, concepts)
-    extra = ws.manifest(embed.KIND, image_id).extra
+    extra = ws.manifest(cache.KIND, image_id).extra
     for split in (TRAIN, VALIDATION):
         if split not in extra["splits"] or not extra["splits"][split]["rows"]:
             raise InputDataError(
@@ -139,11 +139,11 @@ def dataset_path(ws: Workspace, inputs: TrainInputs) -> Path:
 
 def split_images(ws: Workspace, inputs: TrainInputs, split: str, sigma: float | None = None):
     """A split's fp16 image embeddings as a read-only memory map, plus the valid-row mask."""
-    array = embed.load_image_embeddings(ws, inputs.embeddings, split, sigma).numpy()
-    valid = embed.load_index(ws, inputs.embeddings, split).column("valid").to_numpy()
+    array = readers.load_image_embeddings(ws, inputs.embeddings, split, sigma).numpy()
+    valid = readers.load_index(ws, inputs.embeddings, split).column("valid").to_numpy()
     return array, np.asarray(valid, dtype=bool)
 
 
 def text_embeddings(ws: Workspace, text_id: str) -> torch.Tensor:
     """A text cache's [k, d] embeddings as float32 (a copy: small)."""
-    return embed.load_text_embeddings(ws, text_id).float().clone()
+    return readers.load_text_embeddings(ws, text_id).float().clone()

@@ -149,6 +149,25 @@ def _restore(model, optimizer, run_dir: Path, device) -> FitOutcome:
     return FitOutcome(state["best_epoch"], state["best_val_loss"], state["history"], epochs)
 
 
+def _save_last(run_dir: Path, model: DCGModel, optimizer, outcome: FitOutcome, meta: dict) -> None:
+    """Save last.pt after an epoch: model, optimiser, RNG and history, all a resume needs."""
+    row = outcome.history[-1]
+    save_checkpoint(
+        run_dir / LAST_CHECKPOINT,
+        model_payload(
+            model,
+            epoch=row["epoch"],
+            val_loss=row["val_loss"],
+            optimizer=optimizer.state_dict(),
+            rng=torch.get_rng_state(),
+            history=outcome.history,
+            best_epoch=outcome.best_epoch,
+            best_val_loss=outcome.best_val_loss,
+            **meta,
+        ),
+    )
+
+
 def fit(
     model: DCGModel,
     train: SplitData,
@@ -206,19 +225,6 @@ def fit(
                 )
             outcome.history.append(row)
             write_metrics(run_dir, outcome.history)
-            save_checkpoint(
-                run_dir / LAST_CHECKPOINT,
-                model_payload(
-                    model,
-                    epoch=epoch,
-                    val_loss=row["val_loss"],
-                    optimizer=optimizer.state_dict(),
-                    rng=torch.get_rng_state(),
-                    history=outcome.history,
-                    best_epoch=outcome.best_epoch,
-                    best_val_loss=outcome.best_val_loss,
-                    **meta,
-                ),
-            )
+            _save_last(run_dir, model, optimizer, outcome, meta)
             bar.update(0, completed=epoch, rate=f"val loss {row['val_loss']:.4f}")
     return outcome

@@ -11,8 +11,9 @@ from rich.table import Table
 from pipeline.cli.app import app
 from pipeline.cli.common import handles_errors, out_console, workspace_of
 from pipeline.clip.check import TOP_K, CheckResult, check_clip
-from pipeline.clip.models import TINY
-from pipeline.clip.train import ClipTrainResult, TrainConfig, train_clip
+from pipeline.clip.source import TINY
+from pipeline.clip.train import ClipTrainResult, train_clip
+from pipeline.clip.train_config import TrainConfig
 
 clip_app = typer.Typer(
     help="Train a CLIP on (frame, caption) pairs and check its concept scores.",

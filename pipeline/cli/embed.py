@@ -8,14 +8,8 @@ import typer
 
 from pipeline.cli.app import app
 from pipeline.cli.common import handles_errors, out_console, workspace_of
-from pipeline.embed.stage import (
-    DEFAULT_BATCH,
-    DEFAULT_CLIP,
-    DEFAULT_NOISE,
-    EmbedResult,
-    embed,
-    parse_sigmas,
-)
+from pipeline.embed.cache import parse_sigmas
+from pipeline.embed.stage import DEFAULT_BATCH, DEFAULT_CLIP, DEFAULT_NOISE, EmbedResult, embed
 
 
 def _print_result(result: EmbedResult) -> None:

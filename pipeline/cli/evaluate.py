@@ -59,7 +59,8 @@ def evaluate_command(
     batch_size: int = typer.Option(4, help="Segments per batch."),
 ) -> None:
     """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet."""
-    from training.evaluate.stage import EvalGrid, evaluate
+    from training.evaluate.grid import EvalGrid
+    from training.evaluate.stage import evaluate
 
     if batch_size < 1:
         raise UsageError(f"--batch-size {batch_size}: must be at least 1")

@@ -32,8 +32,9 @@ from concept_sets import registry as concept_registry
 from concept_sets.layout import BASE
 from concept_sets.scene_terms import scene_terms, statements_naming
 from pipeline.clip.captions import CaptionSource, scene_value
-from pipeline.clip.models import TINY, ClipModel, load_clip, resolve_clip
-from pipeline.clip.train import load_frames
+from pipeline.clip.models import ClipModel, load_clip
+from pipeline.clip.source import TINY, resolve_clip
+from pipeline.clip.train_frames import load_frames
 from pipeline.core.errors import InputDataError, UsageError
 from pipeline.core.workspace import LATEST, Workspace
 from pipeline.prepare import format as fmt

@@ -1,7 +1,7 @@
 """Batches of decoded frames for the embed stage, through a reused ring of batch buffers.
 
 DataLoader workers decode each batch (frames from any dataset of per-frame dicts, such as
-`pipeline.embed.FrameDataset`) straight into slot `b % slots` of a ring of batch buffers
+`pipeline.embed.frames.FrameDataset`) straight into slot `b % slots` of a ring of batch buffers
 allocated once (shared memory when there are workers), and the main process reads the slot in
 place. The default per-batch collate instead creates a new shared-memory segment per batch,
 copies into it and makes the main process fault in every page on first touch: that cost the

@@ -22,18 +22,15 @@ a zero vector. Interrupted runs resume per dataset shard from the staging folder
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import logging
-import math
 import os
 import shutil
 import time
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pyarrow as pa
@@ -41,26 +38,29 @@ import pyarrow.parquet as pq
 
 from concept_sets import registry as concept_registry
 from concept_sets.layout import KIND as CONCEPTS_KIND
-from pipeline.clip.models import (
-    ClipModel,
-    ClipSource,
-    FramePreprocess,
-    decode_jpeg,
-    load_clip,
-    resolve_clip,
-)
-from pipeline.core.errors import InputDataError, NotFoundError, UsageError
+from pipeline.clip.models import ClipModel, load_clip
+from pipeline.clip.source import resolve_clip
+from pipeline.core.errors import InputDataError, UsageError
 from pipeline.core.progress import progress_bar
-from pipeline.core.workspace import (
-    LATEST,
-    Workspace,
-    artifact_id,
-    check_name,
-    damaged,
-    reading,
-    write_json_atomic,
+from pipeline.core.workspace import LATEST, Workspace, check_name, reading, write_json_atomic
+from pipeline.embed.cache import (
+    DTYPE,
+    IMAGE,
+    INDEX_SCHEMA,
+    JPEG_UNDECODABLE,
+    KIND,
+    SCHEMA_VERSION,
+    image_cache_id,
+    image_file,
+    image_params,
+    index_file,
+    model_extra,
+    normalise_sigmas,
+    text_cache_id,
 )
+from pipeline.embed.frames import FrameDataset
 from pipeline.embed.loader import FrameRing, allocate_ring, frame_batches, ring_slots
+from pipeline.embed.text import embed_statements
 from pipeline.prepare import format as fmt
 
 if TYPE_CHECKING:
@@ -68,96 +68,12 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
-KIND = "embeddings"
-IMAGE = "image"
-TEXT = "text"
-IMAGE_DIR = "image"
-INDEX_DIR = "index"
-TEXT_FILE = "text.npy"
-STATEMENTS_FILE = "statements.txt"
 PROGRESS_DIR = ".progress"
-DTYPE = np.float16
 DEFAULT_CLIP = "ViT-B-32:openai"
 DEFAULT_NOISE = (0.03, 0.08, 0.10)
 DEFAULT_BATCH = 64
 MAX_GPU_WORKERS = 8
-NOISE_SEED = 0
-NOISE_SPACE = "decoded frame pixels in [0, 1], before resize; clamped"
-TEXT_BATCH = 256
-INDEX_SCHEMA = pa.schema(
-    [
-        pa.field("segment_id", pa.string()),
-        pa.field("frame_index", pa.int32()),
-        pa.field("row", pa.int64()),
-        pa.field("valid", pa.bool_()),
-        pa.field("reason", pa.string()),
-    ]
-)
-JPEG_UNDECODABLE = "jpeg_undecodable"
 SHARD_COLUMNS = ("segment_id", "frame_index", "image")
-
-
-def sigma_tag(sigma: float) -> str:
-    """How a sigma appears in file names: 0.03 -> '0.03', 0.1 -> '0.1'."""
-    return f"{sigma:g}"
-
-
-def image_file(split: str, sigma: float | None = None) -> str:
-    """Path of a split's image array inside an image cache (clean, or with noise sigma)."""
-    suffix = "" if sigma is None else f"-noise{sigma_tag(sigma)}"
-    return f"{IMAGE_DIR}/{split}{suffix}.npy"
-
-
-def index_file(split: str) -> str:
-    """Path of a split's row index inside an image cache."""
-    return f"{INDEX_DIR}/{split}.parquet"
-
-
-def parse_sigmas(text: str) -> tuple[float, ...]:
-    """Parse `--noise` ('0.03,0.08' or 'none'): distinct sigmas in (0, 1], ascending."""
-    if text.strip().lower() in ("", "none"):
-        return ()
-    try:
-        sigmas = [float(part) for part in text.split(",") if part.strip()]
-    except ValueError:
-        raise UsageError(f"--noise {text!r}: give comma-separated sigmas, e.g. 0.03,0.08") from None
-    return normalise_sigmas(sigmas)
-
-
-def normalise_sigmas(sigmas: Sequence[float]) -> tuple[float, ...]:
-    """Distinct, rounded, ascending sigmas; each must lie in (0, 1] on the [0, 1] pixel scale."""
-    bad = [s for s in sigmas if not (math.isfinite(s) and 0 < s <= 1)]
-    if bad:
-        raise UsageError(f"noise sigma {bad[0]} is outside (0, 1] (the pixel scale is [0, 1])")
-    return tuple(sorted({round(float(s), 6) for s in sigmas}))
-
-
-def noise_seed(sigma: float, segment_id: str, frame_index: int) -> int:
-    """The noise seed of one frame at one sigma: independent of batches and workers."""
-    text = f"{NOISE_SEED}|{sigma_tag(sigma)}|{segment_id}|{frame_index}"
-    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little") >> 1
-
-
-def image_cache_id(dataset_id: str, source: ClipSource, sigmas: Sequence[float]) -> str:
-    """Content id of the image cache of a dataset under a model, preprocessing and noise."""
-    return artifact_id(KIND, {"dataset": dataset_id}, _image_params(source, sigmas), SCHEMA_VERSION)
-
-
-def _image_params(source: ClipSource, sigmas: Sequence[float]) -> dict:
-    noise = {"sigmas": list(sigmas), "seed": NOISE_SEED, "space": NOISE_SPACE}
-    return {
-        "content": IMAGE,
-        "clip": source.identity(),
-        "preprocess": source.preprocess,
-        "noise": noise,
-    }
-
-
-def text_cache_id(concept_set_id: str, clip_identity: dict) -> str:
-    """Content id of a concept set's text embeddings under a model (see ClipSource.identity)."""
-    params = {"content": TEXT, "clip": clip_identity}
-    return artifact_id(KIND, {"concepts": concept_set_id}, params, SCHEMA_VERSION)
 
 
 @dataclass(frozen=True)
@@ -175,61 +91,6 @@ class EmbedResult:
     @property
     def cache_hit(self) -> bool:
         return not self.computed
-
-
-class FrameDataset:
-    """One shard's frames by row: the decoded frame (uint8 CHW RGB) and its noisy copies.
-
-    Batched by `pipeline.frame_loader`, whose workers run this decoding and noise.
-    """
-
-    def __init__(
-        self,
-        images: pa.Array,
-        segment_ids: list[str],
-        frame_indices: list[int],
-        sigmas: Sequence[float],
-        preprocess: FramePreprocess,
-    ):
-        self.images = images
-        self.segment_ids = segment_ids
-        self.frame_indices = frame_indices
-        self.sigmas = tuple(sigmas)
-        self.preprocess = preprocess
-
-    def __len__(self) -> int:
-        return len(self.segment_ids)
-
-    def __getitem__(self, i: int) -> dict[str, Any]:
-        import torch
-
-        height, width = self.preprocess.size
-        chw = decode_jpeg(self.images[i].as_buffer())
-        if chw is None:
-            return {
-                "clean": torch.zeros(3, height, width, dtype=torch.uint8),
-                "noisy": torch.zeros(len(self.sigmas), 3, height, width),
-                "valid": False,
-            }
-        clean = self.preprocess.resize_uint8(chw)
-        return {"clean": clean, "noisy": self.noisy(chw, i), "valid": True}
-
-    def noisy(self, chw: torch.Tensor, i: int) -> torch.Tensor:
-        """The frame with each sigma's seeded Gaussian noise, clamped, at the model's size."""
-        import torch
-
-        height, width = self.preprocess.size
-        if not self.sigmas:
-            return torch.zeros(0, 3, height, width)
-        pixels = chw.float() / 255
-        out = []
-        for sigma in self.sigmas:
-            generator = torch.Generator().manual_seed(
-                noise_seed(sigma, self.segment_ids[i], self.frame_indices[i])
-            )
-            noise = torch.randn(pixels.shape, generator=generator)
-            out.append(self.preprocess.resize(noise.mul_(sigma).add_(pixels).clamp_(0.0, 1.0)))
-        return torch.stack(out)
 
 
 def _load_shard(path: Path) -> pa.Table:
@@ -425,7 +286,7 @@ def embed_images(
         KIND,
         artefact,
         inputs={"dataset": dataset_id},
-        parameters=_image_params(clip.source, sigmas),
+        parameters=image_params(clip.source, sigmas),
         schema_version=SCHEMA_VERSION,
     ) as (staging, manifest):
         workers = loader_workers(workers, clip.device)
@@ -435,57 +296,11 @@ def embed_images(
         }
         shutil.rmtree(staging / PROGRESS_DIR, ignore_errors=True)
         manifest.extra = {
-            **_model_extra(clip),
+            **model_extra(clip),
             "content": IMAGE,
             "dataset": dataset_id,
             "splits": counts,
             "sigmas": list(sigmas),
-        }
-    return artefact
-
-
-def _model_extra(clip: ClipModel) -> dict:
-    return {
-        "clip": clip.source.name,
-        "clip_identity": clip.source.identity(),
-        "clip_untrained": clip.untrained,
-        "clip_detail": clip.source.detail,
-        "logit_scale": clip.logit_scale,
-        "dim": clip.source.model_cfg["embed_dim"],
-    }
-
-
-def embed_statements(
-    ws: Workspace, concept_set_id: str, statements: list[str], clip: ClipModel
-) -> str:
-    """Compute and publish one concept set's text embeddings; returns the text cache id."""
-    import torch
-
-    if not statements:
-        raise InputDataError(f"concept set {concept_set_id} has no statements; embed needs >= 1")
-    artefact = text_cache_id(concept_set_id, clip.source.identity())
-    if ws.exists(KIND, artefact):
-        return artefact
-    with torch.inference_mode():
-        chunks = [
-            clip.encode_texts(statements[i : i + TEXT_BATCH]).cpu()
-            for i in range(0, len(statements), TEXT_BATCH)
-        ]
-    params = {"content": TEXT, "clip": clip.source.identity()}
-    with ws.publishing(
-        KIND,
-        artefact,
-        inputs={"concepts": concept_set_id},
-        parameters=params,
-        schema_version=SCHEMA_VERSION,
-    ) as (staging, manifest):
-        np.save(staging / TEXT_FILE, torch.cat(chunks).numpy().astype(DTYPE))
-        (staging / STATEMENTS_FILE).write_text("\n".join(statements) + "\n", encoding="utf-8")
-        manifest.extra = {
-            **_model_extra(clip),
-            "content": TEXT,
-            "concept_set": concept_set_id,
-            "statements": len(statements),
         }
     return artefact
 
@@ -562,82 +377,3 @@ def embed(
     return EmbedResult(
         dataset_id, image_id, text_ids, source.name, source.untrained, computed, frames
     )
-
-
-def resolve_image_cache(ws: Workspace, ref: str = LATEST) -> str:
-    """The id of an image cache from an id, prefix, name or 'latest' (newest image cache)."""
-    if ref == LATEST:
-        found = [m for m in ws.manifests(KIND) if m.extra.get("content") == IMAGE]
-        if not found:
-            raise NotFoundError(f"no image embeddings in workspace {ws.root}; run pipeline embed")
-        return found[-1].id
-    artefact = ws.resolve(KIND, ref)
-    if ws.manifest(KIND, artefact).extra.get("content") != IMAGE:
-        raise UsageError(f"embeddings {artefact} hold text embeddings, not frames")
-    return artefact
-
-
-def text_cache_for(ws: Workspace, image_ref: str, concepts_ref: str) -> str:
-    """The id of a concept set's text cache made with the same model as an image cache."""
-    manifest = ws.manifest(KIND, resolve_image_cache(ws, image_ref))
-    set_id = concept_registry.resolve_set(ws, concepts_ref)
-    artefact = text_cache_id(set_id, manifest.extra["clip_identity"])
-    if not ws.exists(KIND, artefact):
-        raise NotFoundError(
-            f"concept set {set_id} has no text embeddings for model {manifest.extra['clip']}; "
-            f"run pipeline embed --clip {manifest.extra['clip']} --concepts {set_id}"
-        )
-    return artefact
-
-
-def _mmap_tensor(path: Path) -> torch.Tensor:
-    """A read-only memory map of an .npy file as a tensor, without a copy (do not write to it)."""
-    import torch
-
-    with reading(path):
-        array = np.load(path, mmap_mode="r")
-    if array.ndim != 2:
-        raise damaged(path, f"a {array.ndim}-D array, not [rows, width]")
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*not writable.*")
-        return torch.from_numpy(array)
-
-
-def load_image_embeddings(
-    ws: Workspace, ref: str, split: str, sigma: float | None = None
-) -> torch.Tensor:
-    """A split's fp16 [n, d] image embeddings (clean, or at a noise sigma), memory-mapped."""
-    artefact = resolve_image_cache(ws, ref)
-    extra = ws.manifest(KIND, artefact).extra
-    if split not in extra["splits"]:
-        raise NotFoundError(f"embeddings {artefact} have no {split!r} split")
-    if sigma is not None:
-        match = [s for s in extra["sigmas"] if math.isclose(s, sigma, abs_tol=1e-9)]
-        if not match:
-            known = ", ".join(map(sigma_tag, extra["sigmas"])) or "none"
-            raise NotFoundError(f"embeddings {artefact} have no noise sigma {sigma} ({known})")
-        sigma = match[0]
-    return _mmap_tensor(ws.path(KIND, artefact) / image_file(split, sigma))
-
-
-def load_index(ws: Workspace, ref: str, split: str) -> pa.Table:
-    """A split's row index (segment_id, frame_index, row, valid, reason)."""
-    artefact = resolve_image_cache(ws, ref)
-    path = ws.path(KIND, artefact) / index_file(split)
-    if not path.is_file():
-        raise NotFoundError(f"embeddings {artefact} have no {split!r} split")
-    with reading(path):
-        return pq.read_table(path)
-
-
-def load_text_embeddings(ws: Workspace, ref: str) -> torch.Tensor:
-    """A text cache's fp16 [k, d] statement embeddings, memory-mapped."""
-    artefact = ws.resolve(KIND, ref)
-    if ws.manifest(KIND, artefact).extra.get("content") != TEXT:
-        raise UsageError(f"embeddings {artefact} hold frames, not text embeddings")
-    return _mmap_tensor(ws.path(KIND, artefact) / TEXT_FILE)
-
-
-def logit_scale(ws: Workspace, ref: str) -> float:
-    """CLIP's logit scale for the model that made an image or text cache."""
-    return float(ws.manifest(KIND, ws.resolve(KIND, ref)).extra["logit_scale"])

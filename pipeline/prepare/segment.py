@@ -138,7 +138,33 @@ def _filter_reason(config: PrepareConfig, steps: int, summary: dict) -> tuple[st
     return "", ""
 
 
+def _aligned_frames(
+    frame_times: np.ndarray, decoded: int, config: PrepareConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The kept frames' source indices and boot times on the fps grid, or a SegmentDataError
+    when the video is shorter than its frame times or a grid step has no frame near it."""
+    if decoded < len(frame_times) - config.max_frame_mismatch:
+        raise SegmentDataError(
+            "video_shorter_than_frame_times",
+            f"{decoded} decoded frames for {len(frame_times)} frame times "
+            f"(more than --max-frame-mismatch {config.max_frame_mismatch}): truncated video?",
+        )
+    usable = min(decoded, len(frame_times))
+    index, grid = align.frame_grid(frame_times[:usable], config.fps, config.segment_steps)
+    t = frame_times[index]
+    offset = np.abs(t - grid)
+    if len(offset) and offset.max() > config.max_frame_offset_s:
+        step = int(np.argmax(offset))
+        raise SegmentDataError(
+            "frame_gap",
+            f"no frame within --max-frame-offset-s {config.max_frame_offset_s:g} of step {step} "
+            f"(nearest is {offset[step]:.3f} s away): dropped frames",
+        )
+    return index, t
+
+
 def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> SegmentOutcome:
+    """Check, align and decode one segment into its frame rows, or say why it is rejected."""
     with open_segment(ref) as files:
         frame_times = align.check_clock(layout.FRAME_TIMES, files.load_array(layout.FRAME_TIMES))
         speed_t, speed = align.check_signal(
@@ -164,23 +190,7 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
                 quality=config.jpeg_quality,
                 threads=threads,
             )
-    if decoded.decoded < len(frame_times) - config.max_frame_mismatch:
-        raise SegmentDataError(
-            "video_shorter_than_frame_times",
-            f"{decoded.decoded} decoded frames for {len(frame_times)} frame times "
-            f"(more than --max-frame-mismatch {config.max_frame_mismatch}): truncated video?",
-        )
-    usable = min(decoded.decoded, len(frame_times))
-    index, grid = align.frame_grid(frame_times[:usable], config.fps, config.segment_steps)
-    t = frame_times[index]
-    offset = np.abs(t - grid)
-    if len(offset) and offset.max() > config.max_frame_offset_s:
-        step = int(np.argmax(offset))
-        raise SegmentDataError(
-            "frame_gap",
-            f"no frame within --max-frame-offset-s {config.max_frame_offset_s:g} of step {step} "
-            f"(nearest is {offset[step]:.3f} s away): dropped frames",
-        )
+    index, t = _aligned_frames(frame_times, decoded.decoded, config)
     steering, steer_ok = align.interpolate_signal(steer_t, steer, t, config.can_max_gap_s)
     speed_mps, speed_ok = align.interpolate_signal(speed_t, speed, t, config.can_max_gap_s)
     lead = align.select_lead(radar_t, radar_value, t, config.lead_lateral_m, config.lead_max_age_s)
@@ -200,10 +210,6 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
     if reason:
         return SegmentOutcome(ref, reason=reason, detail=detail, summary=summary)
     rows = {
-        "segment_id": [ref.segment_id] * steps,
-        "route_id": [ref.route_id] * steps,
-        "chunk": [ref.chunk] * steps,
-        "frame_index": np.arange(steps, dtype=np.int32),
         "source_frame_index": index.astype(np.int32),
         "t_boot": t,
         "image": [decoded.jpegs[i] for i in index.tolist()],
@@ -212,14 +218,25 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
         "lead_distance_m": lead.distance_m.astype(np.float32),
         "lead_rel_speed_mps": lead.rel_speed_mps.astype(np.float32),
         "can_covered": covered,
-        "split": [""] * steps,
         "scene": _scene_column(scene, index),
+    }
+    return SegmentOutcome(ref, rows=_frame_table(ref, steps, rows), summary=summary)
+
+
+def _frame_table(ref: SegmentRef, steps: int, columns: dict) -> pa.Table:
+    """A segment's frame rows in FRAME_SCHEMA: its ids and step numbers beside the columns."""
+    rows = {
+        "segment_id": [ref.segment_id] * steps,
+        "route_id": [ref.route_id] * steps,
+        "chunk": [ref.chunk] * steps,
+        "frame_index": np.arange(steps, dtype=np.int32),
+        "split": [""] * steps,
+        **columns,
     }
     arrays = [
         pa.array(rows[f.name], type=f.type, from_pandas=True) for f in dataset_format.FRAME_SCHEMA
     ]
-    table = pa.Table.from_arrays(arrays, schema=dataset_format.FRAME_SCHEMA)
-    return SegmentOutcome(ref, rows=table, summary=summary)
+    return pa.Table.from_arrays(arrays, schema=dataset_format.FRAME_SCHEMA)
 
 
 def process_segment(ref: SegmentRef, config: PrepareConfig, threads: int = 1) -> SegmentOutcome:

@@ -187,15 +187,7 @@ def _finalize(
             "bytes": sum(sh["bytes"] for sh in shards),
             "shards": [sh["path"] for sh in shards],
         }
-    (staging / fmt.META_DIR).mkdir(exist_ok=True)
-    segment_rows = {f.name: [s.get(f.name) for s in kept] for f in fmt.SEGMENT_SCHEMA}
-    pq.write_table(pa.table(segment_rows, schema=fmt.SEGMENT_SCHEMA), staging / fmt.SEGMENTS)
-    rejects = [s for s in summaries if s["reason"]] + listing
-    reject_rows = {f.name: [r[f.name] for r in rejects] for f in fmt.REJECT_SCHEMA}
-    pq.write_table(pa.table(reject_rows, schema=fmt.REJECT_SCHEMA), staging / fmt.REJECTS)
-    rejected: dict[str, int] = {}
-    for r in rejects:
-        rejected[r["reason"]] = rejected.get(r["reason"], 0) + 1
+    rejected = _write_segment_tables(staging, kept, [s for s in summaries if s["reason"]] + listing)
     present = [s for s in fmt.SPLITS if splits[s]["frames"]]
     signal_tables = {s: fmt.read_split(staging, s, list(fmt.SIGNALS)) for s in present}
     write_json_atomic(staging / fmt.STATS, signal_stats(signal_tables))
@@ -214,6 +206,19 @@ def _finalize(
     write_json_atomic(staging / fmt.INFO, info)
     (staging / fmt.CARD).write_text(render_card(final, info))
     return info
+
+
+def _write_segment_tables(staging: Path, kept: list[dict], rejects: list[dict]) -> dict[str, int]:
+    """Write meta/segments.parquet and meta/rejects.parquet; returns the rejections by reason."""
+    (staging / fmt.META_DIR).mkdir(exist_ok=True)
+    segment_rows = {f.name: [s.get(f.name) for s in kept] for f in fmt.SEGMENT_SCHEMA}
+    pq.write_table(pa.table(segment_rows, schema=fmt.SEGMENT_SCHEMA), staging / fmt.SEGMENTS)
+    reject_rows = {f.name: [r[f.name] for r in rejects] for f in fmt.REJECT_SCHEMA}
+    pq.write_table(pa.table(reject_rows, schema=fmt.REJECT_SCHEMA), staging / fmt.REJECTS)
+    rejected: dict[str, int] = {}
+    for r in rejects:
+        rejected[r["reason"]] = rejected.get(r["reason"], 0) + 1
+    return rejected
 
 
 def _check_run_options(config: PrepareConfig, workers: int, num_shards: int, index: int) -> None:

@@ -306,6 +306,46 @@ def _replace_dir(staging: Path, final: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def _plots(data: _Results, k: int, folder: Path) -> list[str]:
+    """Draw the a-MAE, d-MAE and V_k plots into folder; the names of those that had data."""
+    plots = []
+    for task, name, kk, title in (
+        ("angle", "mae", None, "a-MAE (deg)"),
+        ("distance", "mae", None, "d-MAE (m)"),
+        (res.CONCEPTS_TASK, res.OVERLAP, k, f"top-{k} overlap V_{k}"),
+    ):
+        path = folder / f"{task}_{name}{'' if kk is None else kk}.png"
+        if _plot(data, (task, name, kk), title, path):
+            plots.append(path.name)
+    return plots
+
+
+def _body(
+    data: _Results, split: str, note: list[str], tables: list[list[str]], plots, frames: int
+) -> list[str]:
+    """The lines of report.md: the runs, both tables, the plots and a few frames' concepts."""
+    return [
+        f"# Evaluation report ({split} split)",
+        "",
+        *note,
+        "## Runs",
+        "",
+        *(f"- {run_label(r)}: run {r['run_id']}, clip {r['clip']}" for r in data.runs),
+        "",
+        *tables[0],
+        "",
+        *tables[1],
+        "",
+        "## Plots",
+        "",
+        *(f"![{p}]({PLOTS_DIR}/{p})" for p in plots),
+        "",
+        "## Top concepts of a few clean frames",
+        "",
+        _top_concepts(data, frames),
+    ]
+
+
 def build_report(
     ws: Workspace,
     *,
@@ -329,38 +369,12 @@ def build_report(
     staging = final.with_name(f".{REPORT_DIR}.staging{os.getpid()}")
     shutil.rmtree(staging, ignore_errors=True)
     (staging / PLOTS_DIR).mkdir(parents=True)
-    plots = []
-    for task, name, kk, title in (
-        ("angle", "mae", None, "a-MAE (deg)"),
-        ("distance", "mae", None, "d-MAE (m)"),
-        (res.CONCEPTS_TASK, res.OVERLAP, k, f"top-{k} overlap V_{k}"),
-    ):
-        path = staging / PLOTS_DIR / f"{task}_{name}{'' if kk is None else kk}.png"
-        if _plot(data, (task, name, kk), title, path):
-            plots.append(path.name)
-    heading = [f"# Evaluation report ({split} split)", "", *note]
+    plots = _plots(data, k, staging / PLOTS_DIR)
     tables = {
         FILES["table1"]: [*note, "## Table 1: DCG vs DRIVE", "", first],
         FILES["table2"]: [*note, f"## Table 2: ablation at P1 σ={TABLE2_LEVEL:g}", "", second],
     }
-    body = [
-        *heading,
-        "## Runs",
-        "",
-        *(f"- {run_label(r)}: run {r['run_id']}, clip {r['clip']}" for r in data.runs),
-        "",
-        *tables[FILES["table1"]][len(note) :],
-        "",
-        *tables[FILES["table2"]][len(note) :],
-        "",
-        "## Plots",
-        "",
-        *(f"![{p}]({PLOTS_DIR}/{p})" for p in plots),
-        "",
-        "## Top concepts of a few clean frames",
-        "",
-        _top_concepts(data, frames),
-    ]
+    body = _body(data, split, note, [t[len(note) :] for t in tables.values()], plots, frames)
     (staging / FILES["report"]).write_text("\n".join(body) + "\n", encoding="utf-8")
     for name, lines in tables.items():
         (staging / name).write_text("\n".join(lines) + "\n", encoding="utf-8")

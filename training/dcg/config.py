@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 from typing import TYPE_CHECKING
 
-from pipeline.clip.models import DEVICE_PATTERN
+from pipeline.core.devices import DEVICE_PATTERN
 from pipeline.core.errors import UsageError
 
 if TYPE_CHECKING:

@@ -16,7 +16,7 @@ from typing import TypeVar
 
 import torch
 
-from pipeline.clip.models import resolve_device
+from pipeline.core.devices import resolve_device
 from pipeline.core.errors import InputDataError, UsageError
 from pipeline.core.workspace import Workspace, check_name, damaged
 from training import runs

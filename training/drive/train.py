@@ -5,7 +5,7 @@ gains a residual adapter on the image embedding (identity at start, `adapter_hid
 CLIP stays untouched (`finetune_clip`, pixel space only, also trains CLIP's image tower). Per
 batch: PGD finds a perturbation that increases the chosen perturbation terms (Si, So; Ci and Co
 do not depend on it) on the student, then one Adam step on
-`L_init + l1*Ci + l2*Si + l3*Co + l4*So` (drive_losses). The shared loop (training.loop.fit)
+`L_init + l1*Ci + l2*Si + l3*Co + l4*So` (drive/losses.py). The shared loop (training.loop.fit)
 runs the epochs, resume and checkpoints; every epoch also records, on the validation split,
 all four terms under a fixed-seed attack, the teacher-student top-k overlap and the total
 (`val_drive_loss`). The best checkpoint is the one with the lowest supervised validation loss,
@@ -14,7 +14,7 @@ would ignore accuracy, and a student whose heads collapse to constants scores we
 
 Run layout: that of a DCG run (training.runs), with `config.json` holding `stage: "drive"`,
 `teacher` (the DCG run id), `config` (the teacher's DCG settings overlaid with DRIVE's, so
-training.dcg.load_trained reads a DRIVE run too), `drive` (DRIVE's settings alone) and
+training.dcg.train.load_trained reads a DRIVE run too), `drive` (DRIVE's settings alone) and
 `teacher_config`; the manifest's `extra` adds `teacher`, the MAE summary beside the teacher's,
 and `dependability` (top-k overlap under the attack and under each cached noise sigma, student
 and teacher, on the validation split).
@@ -25,35 +25,23 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import numpy as np
 import torch
-from torch import Tensor
 
-from pipeline.clip.models import resolve_device
+from pipeline.core.devices import resolve_device
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import LATEST, Workspace, check_name
-from pipeline.embed import stage as embed
 from training import runs
 from training.checkpoints import load_checkpoint, model_from_checkpoint
-from training.data import Batch, SplitData, batches
 from training.dcg import train as dcg
 from training.drive.config import PRESETS, DriveConfig
-from training.drive.losses import (
-    LOSS_NAMES,
-    PERTURBED,
-    dependability_terms,
-    topk_overlap,
-)
-from training.drive.pgd import pgd
-from training.drive.views import EmbeddingView, View, image_tower, load_view_clip, pixel_view
+from training.drive.objective import DriveLoss
+from training.drive.validation import EpochMetrics, dependability_summary
+from training.drive.views import EmbeddingView, image_tower, load_view_clip, pixel_view
 from training.inputs import TRAIN, VALIDATION, TrainInputs
 from training.loop import fit
-from training.losses import supervised_terms
 from training.model import DCGModel
 
 STAGE = "drive"
-TOTAL = "val_drive_loss"
-VAL_SEED_OFFSET = 7919  # the validation attack's own generator: same start every epoch
 CLIP_TOWER = "clip_visual"  # the student's submodule name for a fine-tuned CLIP image tower
 
 
@@ -76,186 +64,6 @@ def resolve_teacher(ws: Workspace, ref: str = LATEST) -> str:
             f"finish it with pipeline train --stage dcg --resume {run.id}"
         )
     return run.id
-
-
-def config_terms(
-    config: DriveConfig,
-    terms: tuple[str, ...],
-    valid: Tensor,
-    *,
-    student: tuple[Tensor, dict[str, Tensor]],
-    teacher: tuple[Tensor, dict[str, Tensor]] | None = None,
-    perturbed: tuple[Tensor, dict[str, Tensor]] | None = None,
-) -> dict[str, Tensor]:
-    """dependability_terms with the config's top-k sizes (k1, k2) and output divergence."""
-    return dependability_terms(
-        terms,
-        valid=valid,
-        k1=config.k1,
-        k2=config.k2,
-        kind=config.divergence,
-        student=student,
-        teacher=teacher,
-        perturbed=perturbed,
-    )
-
-
-def attack(
-    model: DCGModel,
-    view: View,
-    x: Tensor,
-    batch: Batch,
-    terms: tuple[str, ...],
-    config: DriveConfig,
-    generator: torch.Generator | None = None,
-) -> Tensor:
-    """PGD on the student (in eval mode) maximising the sum of the perturbation terms."""
-    was_training = model.training
-    model.eval()
-    with torch.no_grad():
-        reference = model(view.embed(x, batch.valid), batch.signals, batch.valid)
-
-    def objective(delta: Tensor) -> Tensor:
-        moved = model(view.embed(x + delta, batch.valid), batch.signals, batch.valid)
-        found = config_terms(config, terms, batch.valid, student=reference, perturbed=moved)
-        return torch.stack(list(found.values())).sum()
-
-    delta = pgd(
-        objective,
-        tuple(x.shape),
-        config.pgd,
-        event_dims=view.event_dims,
-        generator=generator,
-        keep=batch.valid,
-        base=x if view.bounded else None,
-        device=x.device,
-    )
-    model.train(was_training)
-    return delta
-
-
-@dataclass
-class DriveLoss:
-    """The loss_fn for fit: L_init terms plus the active dependability terms and diagnostics.
-
-    With no active term (every lambda 0 or `--losses none`) it computes exactly DCG's
-    supervised loss, touching no random state: DRIVE is then continued DCG training.
-    """
-
-    teacher: DCGModel
-    config: DriveConfig
-    view: View
-
-    def __call__(self, model: DCGModel, batch: Batch) -> dict[str, Tensor]:
-        active = self.config.active
-        x = self.view.start(batch)
-        output = model(self.view.embed(x, batch.valid), batch.signals, batch.valid)
-        terms = supervised_terms(output, model.normalise(batch.targets))
-        if not active:
-            return terms
-        teacher = perturbed = None
-        if {"ci", "co"} & set(active):
-            with torch.no_grad():
-                teacher = self.teacher(batch.images, batch.signals, batch.valid)
-        chosen = tuple(t for t in PERTURBED if t in active)
-        if chosen:
-            delta = attack(model, self.view, x, batch, chosen, self.config)
-            moved = self.view.embed(x + delta, batch.valid)
-            perturbed = model(moved, batch.signals, batch.valid)
-        terms.update(
-            config_terms(
-                self.config,
-                active,
-                batch.valid,
-                student=output,
-                teacher=teacher,
-                perturbed=perturbed,
-            )
-        )
-        if teacher is not None:
-            terms["topk_teacher"] = topk_overlap(
-                teacher.concepts, output.concepts, self.config.k1, batch.valid
-            )
-        if perturbed is not None:
-            terms["topk_pgd"] = topk_overlap(
-                output.concepts, perturbed.concepts, self.config.k2, batch.valid
-            )
-        return terms
-
-
-def dependability_metrics(
-    model: DCGModel,
-    teacher: DCGModel,
-    data: SplitData,
-    view: View,
-    config: DriveConfig,
-    *,
-    seed: int,
-) -> dict[str, float]:
-    """All four terms and the top-k overlaps (teacher vs model on x; model on x vs x + PGD)
-    over a split, frame-weighted, under an attack on Si + So with its own seeded generator."""
-    was_training = model.training
-    model.eval()
-    generator = torch.Generator().manual_seed(seed)
-    sums = dict.fromkeys((*LOSS_NAMES, "topk_teacher", "topk_pgd"), 0.0)
-    frames = 0
-    device = teacher.g.text.device
-    for batch in batches(data, config.batch_size):
-        batch = batch.to(device)
-        x = view.start(batch)
-        delta = attack(model, view, x, batch, PERTURBED, config, generator)
-        with torch.no_grad():
-            clean = model(view.embed(x, batch.valid), batch.signals, batch.valid)
-            moved = model(view.embed(x + delta, batch.valid), batch.signals, batch.valid)
-            reference = teacher(batch.images, batch.signals, batch.valid)
-        found = config_terms(
-            config, LOSS_NAMES, batch.valid, student=clean, teacher=reference, perturbed=moved
-        )
-        found["topk_teacher"] = topk_overlap(
-            reference.concepts, clean.concepts, config.k1, batch.valid
-        )
-        found["topk_pgd"] = topk_overlap(clean.concepts, moved.concepts, config.k2, batch.valid)
-        count = int(batch.valid.sum())
-        frames += count
-        for name, value in found.items():
-            sums[name] += float(value) * count
-    model.train(was_training)
-    return {name: value / max(frames, 1) for name, value in sums.items()}
-
-
-@dataclass
-class EpochMetrics:
-    """fit's epoch_metrics hook: validation dependability and the DRIVE total."""
-
-    teacher: DCGModel
-    data: SplitData
-    view: View
-    config: DriveConfig
-
-    def __call__(self, model: DCGModel, row: dict) -> dict[str, float]:
-        seed = self.config.seed + VAL_SEED_OFFSET
-        found = dependability_metrics(
-            model, self.teacher, self.data, self.view, self.config, seed=seed
-        )
-        total = row["val_loss"] + sum(self.config.weight(t) * found[t] for t in self.config.active)
-        return {**{f"val_{k}": v for k, v in found.items()}, TOTAL: total}
-
-
-@torch.no_grad()
-def noise_overlap(model: DCGModel, clean: SplitData, noisy: SplitData, k: int) -> float:
-    """V_k between g(x) and g(x_sigma) over the frames of a split whose image decoded."""
-    keep = torch.from_numpy(clean.image_ok)
-    device = model.g.text.device
-    total, frames = 0.0, 0
-    for start in range(0, clean.rows, 4096):
-        rows = slice(start, start + 4096)
-        a = model.g(torch.from_numpy(np.asarray(clean.images[rows], np.float32)).to(device))
-        b = model.g(torch.from_numpy(np.asarray(noisy.images[rows], np.float32)).to(device))
-        ok = keep[rows].to(device)
-        count = int(ok.sum())
-        total += float(topk_overlap(a, b, k, ok)) * count
-        frames += count
-    return total / max(frames, 1)
 
 
 @dataclass
@@ -318,35 +126,6 @@ def _summary(history: list[dict], best: int, teacher_summary: dict) -> dict:
             "val_bias": row[f"val_{name}_bias"],
         }
     return out
-
-
-def _dependability(ws, inputs, student, teacher, val, view, config) -> dict:
-    seed = config.seed + VAL_SEED_OFFSET
-    mine = dependability_metrics(student, teacher, val, view, config, seed=seed)
-    theirs = dependability_metrics(teacher, teacher, val, view, config, seed=seed)
-    noise = {}
-    sigmas = ws.manifest(embed.KIND, inputs.embeddings).extra.get("sigmas", [])
-    for sigma in sigmas:
-        noisy = dcg.load_data(ws, inputs, VALIDATION, student.spec.max_steps, sigma)
-        noise[f"{sigma:g}"] = {
-            "student": noise_overlap(student, val, noisy, config.k2),
-            "teacher": noise_overlap(teacher, val, noisy, config.k2),
-        }
-    return {
-        "split": VALIDATION,
-        "k1": config.k1,
-        "k2": config.k2,
-        "topk_teacher": mine["topk_teacher"],
-        "pgd": {
-            "space": config.pgd_space,
-            "norm": config.pgd.ball,
-            "eps": config.pgd_eps,
-            "student": mine["topk_pgd"],
-            "teacher": theirs["topk_pgd"],
-        },
-        "noise": noise,
-        "terms": {t: mine[t] for t in LOSS_NAMES},
-    }
 
 
 def _finished(ws: Workspace, run_id: str) -> DriveResult:
@@ -422,6 +201,7 @@ def _views(ws: Workspace, trained: dcg.TrainedModel, config: DriveConfig, train,
 
 
 def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveConfig):
+    """Fine-tune the student from the teacher run and publish the run (resumes if interrupted)."""
     if config.num_threads:
         torch.set_num_threads(config.num_threads)
     device = resolve_device(config.device)
@@ -434,21 +214,12 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
     train_view, val_view, tower = _views(ws, trained, config, train, val)
     if tower is not None:
         student.add_module(CLIP_TOWER, tower)  # its weights train and travel in checkpoints
-    teacher_config = trained.checkpoint.get("config") or {}
     fit_config = replace(trained.config, **_fit_fields(config))
     weights = {
         **trained.config.loss_weights,
         **{t: config.weight(t) for t in config.active},
     }
-    meta = {
-        "stage": STAGE,
-        "run_id": run_id,
-        "teacher": trained.run_id,
-        "config": {**teacher_config, **config.id_params()},
-        "drive": config.id_params(),
-        "teacher_config": teacher_config,
-        "inputs": inputs.to_dict(),
-    }
+    meta = _run_meta(run_id, trained, config)
     teacher_extra = ws.manifest(runs.KIND, trained.run_id).extra
     with ws.publishing(
         runs.KIND,
@@ -473,19 +244,8 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
         best = load_checkpoint(staging / runs.BEST_CHECKPOINT, device)
         student.load_state_dict(best["model"])
         summary = _summary(outcome.history, outcome.best_epoch, teacher_extra["summary"])
-        dependability = _dependability(ws, inputs, student, teacher, val, val_view, config)
-        manifest.extra = {
-            "stage": STAGE,
-            "teacher": trained.run_id,
-            "best_epoch": outcome.best_epoch,
-            "best_val_loss": outcome.best_val_loss,
-            "selected_by": "val_loss",
-            "epochs": outcome.epochs_done,
-            "summary": summary,
-            "dependability": dependability,
-            "clip": inputs.clip,
-            "clip_untrained": inputs.clip_untrained,
-        }
+        dependability = dependability_summary(ws, inputs, student, teacher, val, val_view, config)
+        manifest.extra = _manifest_extra(trained, outcome, summary, dependability)
     return DriveResult(
         run_id=run_id,
         path=ws.path(runs.KIND, run_id),
@@ -499,6 +259,36 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
         summary=summary,
         dependability=dependability,
     )
+
+
+def _manifest_extra(trained: dcg.TrainedModel, outcome, summary: dict, dependability: dict):
+    """What the run's manifest records beside its files: the best epoch and the figures."""
+    return {
+        "stage": STAGE,
+        "teacher": trained.run_id,
+        "best_epoch": outcome.best_epoch,
+        "best_val_loss": outcome.best_val_loss,
+        "selected_by": "val_loss",
+        "epochs": outcome.epochs_done,
+        "summary": summary,
+        "dependability": dependability,
+        "clip": trained.inputs.clip,
+        "clip_untrained": trained.inputs.clip_untrained,
+    }
+
+
+def _run_meta(run_id: str, trained: dcg.TrainedModel, config: DriveConfig) -> dict:
+    """The run's config.json: DRIVE's settings over the teacher's, the teacher and the inputs."""
+    teacher_config = trained.checkpoint.get("config") or {}
+    return {
+        "stage": STAGE,
+        "run_id": run_id,
+        "teacher": trained.run_id,
+        "config": {**teacher_config, **config.id_params()},
+        "drive": config.id_params(),
+        "teacher_config": teacher_config,
+        "inputs": trained.inputs.to_dict(),
+    }
 
 
 def _fit_fields(config: DriveConfig) -> dict:

@@ -17,10 +17,11 @@ import pyarrow as pa
 import torch
 from torch import Tensor, nn
 
-from pipeline.clip.models import ClipModel, load_clip, resolve_clip
+from pipeline.clip.models import ClipModel, load_clip
+from pipeline.clip.source import resolve_clip
 from pipeline.core.errors import InputDataError
 from pipeline.core.workspace import Workspace
-from pipeline.embed import stage as embed
+from pipeline.embed import cache
 from pipeline.prepare import format as fmt
 from training.data import Batch, SplitData
 from training.inputs import TrainInputs, dataset_path
@@ -91,7 +92,7 @@ class PixelView:
 def load_view_clip(inputs: TrainInputs, ws: Workspace, device: str, train_tower: bool):
     """The CLIP model the run's image cache was made with, checked by identity; frozen unless
     train_tower (then only its image tower trains)."""
-    detail = ws.manifest(embed.KIND, inputs.embeddings).extra.get("clip_detail") or {}
+    detail = ws.manifest(cache.KIND, inputs.embeddings).extra.get("clip_detail") or {}
     checkpoint = detail.get("checkpoint")
     source = resolve_clip(inputs.clip, None if checkpoint is None else Path(checkpoint), ws=ws)
     if source.identity() != inputs.clip_identity:

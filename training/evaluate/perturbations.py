@@ -7,9 +7,10 @@
   embeddings, CLIP's logit scale and the signal statistics are not trained and stay put), one
   seeded draw at a time.
 - PGD attacks the evaluated model in embedding space with DRIVE's own attack
-  (training.drive.attack over training.pgd): it maximises Si + So, the change of the top-k
-  concepts and of the outputs between x and x + delta, within an L2 ball of radius eps around
-  each frame's L2-normalised embedding, from a random start (Si and So have no gradient at 0).
+  (training.drive.objective.attack over training.drive.pgd): it maximises Si + So, the change
+  of the top-k concepts and of the outputs between x and x + delta, within an L2 ball of radius
+  eps around each frame's L2-normalised embedding, from a random start (Si and So have no
+  gradient at 0).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from pipeline.core.workspace import Workspace
 from training.data import SplitData, batches
 from training.drive.config import DriveConfig
 from training.drive.losses import PERTURBED
-from training.drive.train import attack
+from training.drive.objective import attack
 from training.drive.views import EmbeddingView
 from training.model import DCGModel
 

@@ -1,0 +1,75 @@
+"""The evaluation grid: which perturbation levels, top-k sizes and P2 mode; and one grid cell."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from pipeline.core.errors import UsageError
+from pipeline.results import tables as res
+from training.evaluate.perturbations import (
+    DEFAULT_P1,
+    DEFAULT_P2,
+    DEFAULT_P3,
+    DEFAULT_P3_DRAWS,
+    check_levels,
+)
+
+DEFAULT_K = (10,)
+
+
+# P2: swap the perturbed set's text embeddings into the same model, or retrain DCG on it.
+P2_SWAP = "swap"
+
+
+P2_RETRAIN = "retrain"
+
+
+P2_MODES = (P2_SWAP, P2_RETRAIN)
+
+
+@dataclass(frozen=True)
+class EvalGrid:
+    """The perturbation levels to evaluate (empty: skip that perturbation) and the top-k sizes."""
+
+    p1: tuple[float, ...] = DEFAULT_P1
+    p2: tuple[float, ...] = DEFAULT_P2
+    p3: tuple[float, ...] = DEFAULT_P3
+    p3_draws: int = DEFAULT_P3_DRAWS
+    pgd: bool = True
+    pgd_eps: float | None = None
+    ks: tuple[int, ...] = DEFAULT_K
+    seed: int = 0
+    p2_mode: str = P2_SWAP
+
+    def validate(self) -> EvalGrid:
+        """Levels in range, at least one draw and one k; returns the grid with sorted levels."""
+        if self.p2_mode not in P2_MODES:
+            raise UsageError(f"--p2 mode {self.p2_mode!r}: must be one of {', '.join(P2_MODES)}")
+        if self.p3 and self.p3_draws < 1:
+            raise UsageError(f"--p3-draws {self.p3_draws}: must be at least 1")
+        if not self.ks or min(self.ks) < 1:
+            raise UsageError("--k needs one or more sizes >= 1, e.g. --k 10 or --k 5,10")
+        pgd_eps = self.pgd_eps
+        if pgd_eps is not None:
+            (pgd_eps,) = check_levels("pgd", [pgd_eps])
+        return replace(
+            self,
+            p1=check_levels("p1", self.p1),
+            p2=check_levels("p2", self.p2),
+            p3=check_levels("p3", self.p3),
+            pgd_eps=pgd_eps,
+            ks=tuple(sorted(set(self.ks))),
+        )
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One cell of the grid: perturbation, level (0 for clean) and draw (P3 only)."""
+
+    perturbation: str
+    level: float = 0.0
+    draw: int = 0
+
+    @property
+    def name(self) -> str:
+        return res.condition_name(self.perturbation, self.level, self.draw)
