@@ -50,7 +50,7 @@ def decode_segment(jpegs: list[bytes], clip: ClipModel) -> torch.Tensor:
 def online_epoch(model, optimizer, data: SplitData, jpegs: list[bytes], clip, order, config):
     """One epoch whose image embeddings come from CLIP on the decoded frames, per batch."""
     model.train()
-    for batch in batches(data, config.batch_size, order):
+    for batch in batches(data, config.optim.batch_size, order):
         images = torch.zeros_like(batch.images)
         for row, index in enumerate(batch.indices):
             rows = data.rows_of(index)
@@ -80,11 +80,11 @@ def bench(clip_spec: str, preset: str, segments: int, steps: int, repeats: int) 
         clip = load_clip(clip_spec, device="cpu")
         cached_times, online_times = [], []
         for repeat in range(repeats):
-            order = epoch_order(len(train), config.seed, repeat + 1)
+            order = epoch_order(len(train), config.optim.seed, repeat + 1)
             for online in (False, True):
                 torch.manual_seed(0)
                 model = build_model(spec, text, inputs.logit_scale, train)
-                optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
+                optimizer = torch.optim.Adam(model.parameters(), lr=config.optim.lr)
                 started = time.perf_counter()
                 if online:
                     online_epoch(model, optimizer, train, jpegs, clip, order, config)
@@ -95,7 +95,7 @@ def bench(clip_spec: str, preset: str, segments: int, steps: int, repeats: int) 
                         optimizer,
                         train,
                         order,
-                        batch_size=config.batch_size,
+                        batch_size=config.optim.batch_size,
                         loss_fn=supervised_loss,
                         weights=config.loss_weights,
                         device=torch.device("cpu"),
@@ -106,7 +106,7 @@ def bench(clip_spec: str, preset: str, segments: int, steps: int, repeats: int) 
     cached, online = min(cached_times), min(online_times)
     print(
         f"{clip_spec:10s} preset={preset} segments={len(train)} steps={steps} "
-        f"batch={config.batch_size} threads={torch.get_num_threads()}: cached epoch "
+        f"batch={config.optim.batch_size} threads={torch.get_num_threads()}: cached epoch "
         f"{cached:.2f}s, CLIP-per-step epoch {online:.2f}s, ratio {online / cached:.1f}x"
     )
 

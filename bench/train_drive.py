@@ -45,15 +45,15 @@ def toy_teacher(root: Path, segments: int, steps: int) -> tuple[Workspace, str]:
 
 def time_epoch(model, train, config, loss_fn, weights, run_dir: Path) -> float:
     optimizer = torch.optim.Adam(
-        [p for p in model.parameters() if p.requires_grad], lr=config.lr, weight_decay=0.0
+        [p for p in model.parameters() if p.requires_grad], lr=config.optim.lr, weight_decay=0.0
     )
     start = time.perf_counter()
     train_epoch(
         model,
         optimizer,
         train,
-        epoch_order(len(train), config.seed, 1),
-        batch_size=config.batch_size,
+        epoch_order(len(train), config.optim.seed, 1),
+        batch_size=config.optim.batch_size,
         loss_fn=loss_fn,
         weights=weights,
         device=torch.device("cpu"),
@@ -99,7 +99,9 @@ def main() -> None:
     EpochMetrics(teacher, val, EmbeddingView(), config)(student, row)
     val_time = time.perf_counter() - start
 
-    print(f"data: {len(train)} train segments, {train.rows} frames, batch {config.batch_size}")
+    print(
+        f"data: {len(train)} train segments, {train.rows} frames, batch {config.optim.batch_size}"
+    )
     print(f"DCG epoch:   {dcg_time:.2f} s")
     print(f"DRIVE epoch: {drive_time:.2f} s ({config.pgd_steps} PGD steps, losses all)")
     print(f"DRIVE validation with attack: {val_time:.2f} s ({len(val)} segments)")

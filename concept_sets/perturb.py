@@ -71,7 +71,7 @@ class PerturbResult:
     id: str
     changed: int
     size: int
-    cached: bool
+    cache_hit: bool
     name: str | None
 
 

@@ -25,6 +25,7 @@ from pipeline.prepare.stage import PrepareResult, prepare
 from pipeline.results.query import format_result, run_query
 from pipeline.results.report import Report, build_report
 from training.dcg.config import preset_config
+from training.drive.config import drive_config
 
 log = logging.getLogger(__name__)
 
@@ -102,21 +103,22 @@ def run_demo(ws: Workspace, *, config: DemoConfig | None = None) -> DemoSummary:
     )
     summary.clip_untrained = embedded.clip_untrained
     summary.ids["embeddings"] = embedded.image_id
-    from training.dcg.train import train_dcg  # torch loads only when the demo trains
-    from training.drive.config import drive_config
-    from training.drive.train import train_drive
+    from training.drive.train import train_drive  # torch loads only when the demo trains
     from training.evaluate.stage import evaluate
+    from training.stages import train_all
 
-    dcg = train_dcg(
+    trained_runs = train_all(
         ws,
+        dcg=preset_config("demo"),
+        drive=drive_config("demo"),
         dataset=dataset.dataset_id,
         embeddings=embedded.image_id,
         concepts=base,
-        config=preset_config("demo"),
         name="demo-dcg",
+        drive_name="demo-drive",
     )
+    dcg, drive = trained_runs.dcg, trained_runs.drive
     summary.ids["dcg"] = dcg.run_id
-    drive = train_drive(ws, from_run=dcg.run_id, preset="demo", name="demo-drive")
     summary.ids["drive"] = drive.run_id
     runs = [dcg.run_id, drive.run_id]
     for row, losses in ABLATION.items():

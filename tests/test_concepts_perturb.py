@@ -123,7 +123,7 @@ def test_exact_count_one_synonym_each_and_template_untouched(ws, wordnet, seed):
 def test_same_seed_same_id_other_seed_other_set_and_rates_nest(ws):
     first = perturb_sets(ws, rates=[0.05, 0.1], seed=1)
     again = perturb_sets(ws, rates=[0.05, 0.1], seed=1)
-    assert [r.id for r in first] == [r.id for r in again] and all(r.cached for r in again)
+    assert [r.id for r in first] == [r.id for r in again] and all(r.cache_hit for r in again)
     assert perturb_sets(ws, rate=0.1, seed=2)[0].id != first[1].id
     small, large = (load_set(ws, r.id).manifest.extra["changes"] for r in first)
     assert {c["line"] for c in small} <= {c["line"] for c in large}

@@ -145,7 +145,16 @@ def test_zero_lambdas_reduce_drive_to_continued_dcg_training(ws: Workspace, teac
     config = preset_config("demo", **DCG_TINY | {"epochs": 2, "lr": 1e-3, "seed": 5})
     train = load_data(ws, trained.inputs, TRAIN, 240)
     val = load_data(ws, trained.inputs, VALIDATION, 240)
-    outcome = fit(model, train, val, config, ws.root / "by-hand", device="cpu", meta={})
+    outcome = fit(
+        model,
+        train,
+        val,
+        config.optim,
+        ws.root / "by-hand",
+        device="cpu",
+        meta={},
+        weights=config.loss_weights,
+    )
     for name, value in model.state_dict().items():
         assert torch.equal(value, drive_state["model"][name]), name
     history = pq.read_table(result.path / runs.METRICS_FILE).to_pylist()

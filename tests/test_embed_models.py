@@ -128,12 +128,16 @@ def test_a_device_that_is_not_a_device_is_a_usage_error(device, needle):
 
 
 def test_every_stage_takes_the_same_device_forms(monkeypatch):
-    from training.dcg.config import DCGConfig
+    from training.dcg.config import preset_config
+    from training.drive.config import drive_config
 
     assert devices.resolve_device("cpu") == torch.device("cpu")
-    DCGConfig(device="cuda:1").validate()
+    preset_config(device="cuda:1")
+    drive_config(device="cuda:1")
     with pytest.raises(UsageError, match="cuda:N"):
-        DCGConfig(device="cuda:x").validate()
+        preset_config(device="cuda:x")
+    with pytest.raises(UsageError, match="cuda:N"):
+        drive_config(device="cuda:x")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
     with pytest.raises(UsageError, match="has 1 GPU"):

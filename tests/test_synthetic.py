@@ -196,7 +196,7 @@ def test_decoded_video_is_the_rendered_scene(tree):
 def test_second_call_is_a_cache_hit(tmp_path, monkeypatch, caplog):
     ws = Workspace(tmp_path)
     first = synthetic.generate_synthetic(ws, segments=1, seed=0, seconds=0.5)
-    assert not first.cached and ws.exists("raw", first.raw_id)
+    assert not first.cache_hit and ws.exists("raw", first.raw_id)
     assert ws.manifest("raw", first.raw_id).parameters["segments"] == 1
 
     def fail(*_args):
@@ -205,7 +205,7 @@ def test_second_call_is_a_cache_hit(tmp_path, monkeypatch, caplog):
     monkeypatch.setattr(synthetic, "render_segment", fail)
     with caplog.at_level(logging.INFO, logger="pipeline"):
         again = synthetic.generate_synthetic(ws, segments=1, seed=0, seconds=0.5)
-    assert again.cached and again.raw_id == first.raw_id and again.root == first.root
+    assert again.cache_hit and again.raw_id == first.raw_id and again.root == first.root
     assert "cache hit" in caplog.text
 
 

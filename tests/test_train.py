@@ -68,7 +68,10 @@ def test_run_layout_config_metrics_and_checkpoints(toy: Toy) -> None:
     assert "g.text" in best["model"] and "signal_mean" in best["model"]
     last = load_checkpoint(path / runs.LAST_CHECKPOINT)
     group = last["optimizer"]["param_groups"][0]
-    assert (group["lr"], group["weight_decay"]) == (result.config.lr, result.config.weight_decay)
+    assert (group["lr"], group["weight_decay"]) == (
+        result.config.optim.lr,
+        result.config.optim.weight_decay,
+    )
     assert "exp_avg_sq" in next(iter(last["optimizer"]["state"].values()))  # Adam's state
     manifest = toy.ws.manifest(runs.KIND, result.run_id)
     assert manifest.inputs["embeddings"] == toy.embeddings
@@ -157,7 +160,7 @@ def test_single_tasks_and_no_telemetry(toy: Toy) -> None:
 def test_trained_model_loads_and_predicts_a_split(toy: Toy) -> None:
     result = train(toy, epochs=1)
     trained = load_trained(toy.ws, result.run_id)
-    assert not trained.model.training and trained.config.epochs == 1
+    assert not trained.model.training and trained.config.optim.epochs == 1
     predictions = predict_split(toy.ws, trained, "test", concepts=True)
     rows = TOY_SPLITS["test"] * 40
     assert predictions.values["angle"].shape == (rows,)

@@ -62,7 +62,8 @@ def test_metrics_mask_missing_and_report_bias() -> None:
 
 def test_paper_preset_is_the_published_setup() -> None:
     paper = PRESETS["paper"]
-    assert (paper.epochs, paper.lr, paper.weight_decay, paper.batch_size) == (200, 1e-5, 1e-5, 4)
+    assert (paper.optim.epochs, paper.optim.lr, paper.optim.weight_decay) == (200, 1e-5, 1e-5)
+    assert paper.optim.batch_size == 4
     assert (paper.window, paper.layers, paper.ffn, paper.dropout, paper.heads) == (
         8,
         3,
@@ -72,12 +73,12 @@ def test_paper_preset_is_the_published_setup() -> None:
     )
     assert paper.task == "multitask" and paper.telemetry == "previous"
     demo = PRESETS["demo"]
-    assert demo.epochs < paper.epochs and demo.lr > paper.lr
+    assert demo.optim.epochs < paper.optim.epochs and demo.optim.lr > paper.optim.lr
 
 
 def test_overrides_and_the_saved_config_round_trip() -> None:
     config = preset_config("demo", epochs=3, d_model=0, heads=1, device="auto")
-    assert config.epochs == 3 and config.d_model is None
+    assert config.optim.epochs == 3 and config.d_model is None
     params = config.id_params()
     assert "device" not in params and params["attention"] == "causal"
     assert config_from_dict(params).id_params() == params

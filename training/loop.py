@@ -30,6 +30,7 @@ from training.data import Batch, SplitData, batches, epoch_order
 from training.losses import supervised_terms, weighted_sum
 from training.metrics import constant_metrics
 from training.model import SIGNALS, DCGModel
+from training.optim import OptimConfig
 from training.predict import predict
 from training.runs import BEST_CHECKPOINT, LAST_CHECKPOINT, METRICS_FILE
 
@@ -172,36 +173,35 @@ def fit(
     model: DCGModel,
     train: SplitData,
     val: SplitData,
-    config: Any,
+    optim: OptimConfig,
     run_dir: Path,
     *,
     device: torch.device,
     meta: dict[str, Any],
     loss_fn: LossFn = supervised_loss,
-    weights: dict[str, float] | None = None,
+    weights: dict[str, float],
     epoch_metrics: EpochMetricsFn | None = None,
 ) -> FitOutcome:
-    """Train for config.epochs, resuming from run_dir's last.pt; keep the best by val loss.
+    """Train for optim.epochs, resuming from run_dir's last.pt; keep the best by val loss.
 
     meta goes into every checkpoint (run id, stage, config, inputs). epoch_metrics(model, row)
     adds a stage's own entries to each epoch's row after validation.
     """
-    weights = weights if weights is not None else config.loss_weights
     trainable = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(trainable, lr=config.lr, weight_decay=config.weight_decay)
+    optimizer = torch.optim.Adam(trainable, lr=optim.lr, weight_decay=optim.weight_decay)
     outcome = _restore(model, optimizer, run_dir, device)
     baseline = baseline_metrics(model, val)
-    with progress_bar(f"train {meta.get('stage', '')}", config.epochs) as bar:
+    with progress_bar(f"train {meta.get('stage', '')}", optim.epochs) as bar:
         bar.update(0, completed=outcome.epochs_done)
-        for epoch in range(outcome.epochs_done + 1, config.epochs + 1):
+        for epoch in range(outcome.epochs_done + 1, optim.epochs + 1):
             started = time.perf_counter()
-            order = epoch_order(len(train), config.seed, epoch)
+            order = epoch_order(len(train), optim.seed, epoch)
             terms = train_epoch(
                 model,
                 optimizer,
                 train,
                 order,
-                batch_size=config.batch_size,
+                batch_size=optim.batch_size,
                 loss_fn=loss_fn,
                 weights=weights,
                 device=device,
@@ -216,7 +216,7 @@ def fit(
             if epoch_metrics is not None:
                 row.update(epoch_metrics(model, row))
             best = row["val_loss"] < outcome.best_val_loss
-            row.update(baseline, lr=config.lr, seconds=time.perf_counter() - started, best=best)
+            row.update(baseline, lr=optim.lr, seconds=time.perf_counter() - started, best=best)
             if best:
                 outcome.best_epoch, outcome.best_val_loss = epoch, row["val_loss"]
                 save_checkpoint(

@@ -18,11 +18,28 @@ INTERRUPTED_EXIT = 130  # what shells report for a Ctrl-C
 INTERRUPTED = "interrupted; finished pieces are kept, so the same command resumes"
 err_console = Console(stderr=True)
 out_console = Console()
+# Help panels: every command groups its options under these headings.
+DATA_PANEL = "Data"
+MODEL_PANEL = "Model"
+OPTIMISER_PANEL = "Optimiser"
+DRIVE_PANEL = "DRIVE"
+PGD_PANEL = "PGD"
+OUTPUT_PANEL = "Output"
 
 
 def workspace_of(ctx: typer.Context) -> Workspace:
     """The workspace chosen by the global --workspace option."""
     return ctx.find_root().obj
+
+
+def given_options(ctx: typer.Context, values: dict[str, Any]) -> dict[str, Any]:
+    """The options the user gave (on the command line or from the environment), not defaults."""
+    given = {}
+    for name, value in values.items():
+        source = ctx.get_parameter_source(name)  # typer's own click: compare by name
+        if source is not None and source.name not in ("DEFAULT", "DEFAULT_MAP"):
+            given[name] = value
+    return given
 
 
 def parse_list(text: str, convert: Callable[[str], Any], option: str) -> list:

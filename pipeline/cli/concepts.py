@@ -205,8 +205,8 @@ def perturb_command(
         name=name,
     )
     for result in results:
-        state = "cache hit" if result.cached else "made"
+        state = "cache hit" if result.cache_hit else "made"
         say(
-            f"concepts {result.id}  rate {result.rate:g} seed {result.seed} from {result.parent}: "
-            f"{result.changed} of {result.size} statements changed ({state})"
+            f"{state}: concepts {result.id}  rate {result.rate:g} seed {result.seed} from "
+            f"{result.parent}: {result.changed} of {result.size} statements changed"
         )

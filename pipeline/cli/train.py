@@ -1,20 +1,54 @@
-"""`pipeline train`: DCG pretraining (`--stage dcg`), then DRIVE fine-tuning from it."""
+"""`pipeline train`: DCG pretraining (`--stage dcg`), then DRIVE fine-tuning from it.
+
+Every default shown comes from the library: the paper preset's DCG and DRIVE dataclasses and
+training.stages.RUN_DEFAULTS. Only the options given on the command line are passed on, so a
+`--preset` or a `--config` file sets the rest (the command line wins over both).
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
 
 from pipeline.cli.app import app
-from pipeline.cli.common import handles_errors, out_console, workspace_of
-from pipeline.core.errors import UsageError
-from training.dcg.config import PRESETS, preset_config
+from pipeline.cli.common import (
+    DATA_PANEL,
+    DRIVE_PANEL,
+    MODEL_PANEL,
+    OPTIMISER_PANEL,
+    OUTPUT_PANEL,
+    PGD_PANEL,
+    given_options,
+    handles_errors,
+    out_console,
+    workspace_of,
+)
+from training.dcg.config import DCG_OPTIM, PRESETS, DCGConfig
+from training.drive.config import DRIVE_OPTIM, DriveConfig
+from training.settings import RUN_DEFAULTS, RUN_FIELDS, STAGES
 
 if TYPE_CHECKING:
     from training.dcg.train import RunResult
 
-STAGES = ("all", "dcg", "drive")
+DCG = DCGConfig()
+DRIVE = DriveConfig()
+# Options that are neither run fields nor settings, and option -> setting name where they differ.
+NOT_SETTINGS = ("config", "resume", "name")
+SETTING_NAMES = {"threads": "num_threads"}
+
+
+def _optim_help(text: str, name: str) -> str:
+    """Help for an optimiser option, with DCG's and DRIVE's defaults when they differ."""
+    dcg, drive = getattr(DCG_OPTIM, name), getattr(DRIVE_OPTIM, name)
+    return f"{text} (default: DCG {dcg}, DRIVE {drive})" if dcg != drive else text
+
+
+def _optim_default(name: str):
+    """An optimiser option's default: the stages' shared default, or None when they differ."""
+    dcg, drive = getattr(DCG_OPTIM, name), getattr(DRIVE_OPTIM, name)
+    return dcg if dcg == drive else None
 
 
 def print_run(result: RunResult) -> None:
@@ -41,139 +75,131 @@ def print_run(result: RunResult) -> None:
 
 
 def print_lines(lines: list[str]) -> None:
+    """Print lines as they are (no markup, no highlighting)."""
     for line in lines:
         out_console.print(line, highlight=False)
+
+
+def _opt(default, help: str, panel: str, *names: str):
+    """A typer option in a help panel (a shorthand: the command declares 40 of them)."""
+    return typer.Option(default, *names, help=help, rich_help_panel=panel)
 
 
 @app.command("train")
 @handles_errors
 def train_command(
     ctx: typer.Context,
-    stage: str = typer.Option("all", help="all (DCG then DRIVE) | dcg | drive."),
-    dataset: str | None = typer.Option(None, help="Dataset id or name [the embeddings' one]."),
-    embeddings: str | None = typer.Option(None, help="Image cache [newest of the dataset]."),
-    concepts: str = typer.Option("base", help="Concept set (or its text cache id)."),
-    preset: str = typer.Option("paper", help=f"{' | '.join(PRESETS)}."),
-    task: str | None = typer.Option(None, help="angle | distance | multitask."),
-    telemetry: str | None = typer.Option(None, help="previous (DCG) | none."),
-    attention: str | None = typer.Option(None, help="auto | causal | bidirectional."),
-    window: int | None = typer.Option(None, help="Sliding window (8: 4 each side)."),
-    d_model: int | None = typer.Option(None, help="Project inputs to this width (0: none)."),
-    heads: int | None = typer.Option(None, help="Attention heads."),
-    layers: int | None = typer.Option(None, help="Encoder layers."),
-    ffn: int | None = typer.Option(None, help="Encoder FFN width."),
-    dropout: float | None = typer.Option(None, help="Encoder dropout."),
-    angle_weight: float | None = typer.Option(None, help="Multitask weight of angle RMSE."),
-    distance_weight: float | None = typer.Option(None, help="Multitask weight of distance."),
-    lr: float | None = typer.Option(None, help="Adam learning rate."),
-    weight_decay: float | None = typer.Option(None, help="Adam weight decay."),
-    batch_size: int | None = typer.Option(None, help="Segments per batch."),
-    epochs: int | None = typer.Option(None, help="Epochs."),
-    seed: int | None = typer.Option(None, help="Seed (init, shuffling, dropout)."),
-    device: str | None = typer.Option(None, help="cpu | cuda | auto [cpu]."),
-    threads: int | None = typer.Option(None, help="CPU threads for torch."),
-    resume: str | None = typer.Option(None, help="Continue an interrupted run by id."),
-    from_run: str = typer.Option("latest", "--from", help="DRIVE: the DCG run to start from."),
-    losses: str | None = typer.Option(None, help="DRIVE: ci,si,co,so, any subset, or none."),
-    k1: int | None = typer.Option(None, help="DRIVE: top-k of Ci (teacher vs student)."),
-    k2: int | None = typer.Option(None, help="DRIVE: top-k of Si (clean vs perturbed)."),
-    lambda_ci: float | None = typer.Option(None, help="DRIVE: weight of Ci [1e2]."),
-    lambda_si: float | None = typer.Option(None, help="DRIVE: weight of Si [1e2]."),
-    lambda_co: float | None = typer.Option(None, help="DRIVE: weight of Co [1e-2]."),
-    lambda_so: float | None = typer.Option(None, help="DRIVE: weight of So [1e-2]."),
-    divergence: str | None = typer.Option(None, help="DRIVE: Co/So divergence, l1 | mse."),
-    adapter_hidden: int | None = typer.Option(None, help="DRIVE: adapter width (0: none)."),
-    finetune_clip: bool | None = typer.Option(
-        None, "--finetune-clip/--no-finetune-clip", help="DRIVE: also train CLIP's image tower."
+    config: Path | None = _opt(None, "TOML or JSON settings, or a run's config.json.", DATA_PANEL),
+    stage: str = _opt(
+        RUN_DEFAULTS["stage"], f"{' | '.join(STAGES)} (all: DCG then DRIVE).", DATA_PANEL
     ),
-    pgd_steps: int | None = typer.Option(None, help="DRIVE: PGD steps [5]."),
-    pgd_alpha: float | None = typer.Option(None, help="DRIVE: PGD step size [0.001]."),
-    pgd_eps: float | None = typer.Option(None, help="DRIVE: PGD ball radius [0.08]."),
-    pgd_space: str | None = typer.Option(None, help="DRIVE: embedding | pixel."),
-    pgd_norm: str | None = typer.Option(None, help="DRIVE: l2 | linf (default by space)."),
-    pgd_init: str | None = typer.Option(None, help="DRIVE: PGD start, random | zero."),
-    name: str | None = typer.Option(None, help="Alias for the run (all: DRIVE's gets -drive)."),
+    dataset: str | None = _opt(
+        None, "Dataset id or name (default: the embeddings' one).", DATA_PANEL
+    ),
+    embeddings: str | None = _opt(None, "Image cache (default: the dataset's newest).", DATA_PANEL),
+    concepts: str = _opt(
+        RUN_DEFAULTS["concepts"], "Concept set (or its text cache id).", DATA_PANEL
+    ),
+    from_run: str = _opt(
+        RUN_DEFAULTS["from_run"], "DRIVE: the DCG run to start from.", DATA_PANEL, "--from"
+    ),
+    resume: str | None = _opt(None, "Continue an interrupted DCG run by id.", DATA_PANEL),
+    preset: str = _opt(RUN_DEFAULTS["preset"], f"{' | '.join(PRESETS)}.", MODEL_PANEL),
+    task: str = _opt(DCG.task, "angle | distance | multitask.", MODEL_PANEL),
+    telemetry: str = _opt(DCG.telemetry, "previous (DCG) | none.", MODEL_PANEL),
+    attention: str = _opt(DCG.attention, "auto | causal | bidirectional.", MODEL_PANEL),
+    window: int = _opt(DCG.window, "Sliding window (8: 4 each side).", MODEL_PANEL),
+    d_model: int | None = _opt(DCG.d_model, "Project inputs to this width (0: none).", MODEL_PANEL),
+    heads: int = _opt(DCG.heads, "Attention heads.", MODEL_PANEL),
+    layers: int = _opt(DCG.layers, "Encoder layers.", MODEL_PANEL),
+    ffn: int = _opt(DCG.ffn, "Encoder FFN width.", MODEL_PANEL),
+    dropout: float = _opt(DCG.dropout, "Encoder dropout.", MODEL_PANEL),
+    head_hidden: int = _opt(DCG.head_hidden, "Hidden width of each task head.", MODEL_PANEL),
+    head_dropout: float = _opt(DCG.head_dropout, "Dropout in the task heads.", MODEL_PANEL),
+    max_steps: int = _opt(
+        DCG.max_steps, "Longest sequence (4 fps steps) a segment gives.", MODEL_PANEL
+    ),
+    angle_weight: float = _opt(DCG.angle_weight, "Multitask weight of angle RMSE.", MODEL_PANEL),
+    distance_weight: float = _opt(
+        DCG.distance_weight, "Multitask weight of distance.", MODEL_PANEL
+    ),
+    lr: float = _opt(
+        _optim_default("lr"), _optim_help("Adam learning rate.", "lr"), OPTIMISER_PANEL
+    ),
+    weight_decay: float = _opt(
+        _optim_default("weight_decay"),
+        _optim_help("Adam weight decay.", "weight_decay"),
+        OPTIMISER_PANEL,
+    ),
+    batch_size: int = _opt(
+        _optim_default("batch_size"),
+        _optim_help("Segments per batch.", "batch_size"),
+        OPTIMISER_PANEL,
+    ),
+    epochs: int | None = _opt(
+        _optim_default("epochs"), _optim_help("Epochs.", "epochs"), OPTIMISER_PANEL
+    ),
+    seed: int = _opt(
+        _optim_default("seed"),
+        _optim_help("Seed (init, shuffling, dropout).", "seed"),
+        OPTIMISER_PANEL,
+    ),
+    device: str = _opt(
+        _optim_default("device"),
+        _optim_help("auto | cpu | cuda | cuda:N.", "device"),
+        OPTIMISER_PANEL,
+    ),
+    threads: int | None = _opt(
+        _optim_default("num_threads"),
+        _optim_help("CPU threads for torch.", "num_threads"),
+        OPTIMISER_PANEL,
+    ),
+    losses: str = _opt(",".join(DRIVE.losses), "ci,si,co,so, any subset, or none.", DRIVE_PANEL),
+    k1: int = _opt(DRIVE.k1, "Top-k of Ci (teacher vs student).", DRIVE_PANEL),
+    k2: int = _opt(DRIVE.k2, "Top-k of Si (clean vs perturbed).", DRIVE_PANEL),
+    lambda_ci: float = _opt(DRIVE.lambda_ci, "Weight of Ci.", DRIVE_PANEL),
+    lambda_si: float = _opt(DRIVE.lambda_si, "Weight of Si.", DRIVE_PANEL),
+    lambda_co: float = _opt(DRIVE.lambda_co, "Weight of Co.", DRIVE_PANEL),
+    lambda_so: float = _opt(DRIVE.lambda_so, "Weight of So.", DRIVE_PANEL),
+    divergence: str = _opt(DRIVE.divergence, "Co/So divergence, l1 | mse.", DRIVE_PANEL),
+    adapter_hidden: int = _opt(DRIVE.adapter_hidden, "Adapter width (0: none).", DRIVE_PANEL),
+    finetune_clip: bool = _opt(
+        DRIVE.finetune_clip,
+        "Also train CLIP's image tower.",
+        DRIVE_PANEL,
+        "--finetune-clip/--no-finetune-clip",
+    ),
+    pgd_steps: int = _opt(DRIVE.pgd_steps, "PGD steps.", PGD_PANEL),
+    pgd_alpha: float = _opt(DRIVE.pgd_alpha, "PGD step size.", PGD_PANEL),
+    pgd_eps: float = _opt(DRIVE.pgd_eps, "PGD ball radius.", PGD_PANEL),
+    pgd_space: str = _opt(DRIVE.pgd_space, "embedding | pixel.", PGD_PANEL),
+    pgd_norm: str | None = _opt(DRIVE.pgd_norm, "l2 | linf (default by space).", PGD_PANEL),
+    pgd_init: str = _opt(DRIVE.pgd_init, "PGD start, random | zero.", PGD_PANEL),
+    name: str | None = _opt(
+        None, "Alias for the run (all: DRIVE's gets NAME-drive).", OUTPUT_PANEL
+    ),
 ) -> None:
     """Train DCG on cached CLIP features and DRIVE from it; prints the run ids.
 
-    --lr, --weight-decay, --batch-size, --epochs, --seed, --device and --threads apply to
-    every stage that runs.
+    Defaults shown are the paper preset's; --preset and --config FILE set others, and the
+    options given here override both. Optimiser options apply to every stage that runs.
+    \f
+    Long only because typer declares each option in the signature; the body sorts and forwards.
     """
-    if stage not in STAGES:
-        raise UsageError(f"--stage must be one of {', '.join(STAGES)}, not {stage!r}")
-    if resume and stage == "drive":
-        raise UsageError(
-            "--resume continues a DCG run; an interrupted DRIVE run resumes when you rerun the "
-            "same train --stage drive command"
-        )
-    ws = workspace_of(ctx)
-    shared = {
-        "lr": lr,
-        "weight_decay": weight_decay,
-        "batch_size": batch_size,
-        "epochs": epochs,
-        "seed": seed,
-        "device": device,
-        "num_threads": threads,
-    }
-    drive = None
-    if stage != "dcg":
-        from training.drive.config import drive_config  # torch loads only when a command trains
+    given = given_options(ctx, {k: v for k, v in locals().items() if k != "ctx"})
+    from training.stages import train  # torch loads only when a command trains
 
-        drive = drive_config(
-            preset,
-            losses=losses,
-            k1=k1,
-            k2=k2,
-            lambda_ci=lambda_ci,
-            lambda_si=lambda_si,
-            lambda_co=lambda_co,
-            lambda_so=lambda_so,
-            divergence=divergence,
-            adapter_hidden=adapter_hidden,
-            finetune_clip=finetune_clip,
-            pgd_steps=pgd_steps,
-            pgd_alpha=pgd_alpha,
-            pgd_eps=pgd_eps,
-            pgd_space=pgd_space,
-            pgd_norm=pgd_norm,
-            pgd_init=pgd_init,
-            **shared,
-        )
-    if stage == "drive":
-        from training.drive.train import train_drive
-
-        print_lines(train_drive(ws, from_run=from_run, config=drive, name=name).lines())
-        return
-    config = preset_config(
-        preset,
-        task=task,
-        telemetry=telemetry,
-        attention=attention,
-        window=window,
-        d_model=d_model,
-        heads=heads,
-        layers=layers,
-        ffn=ffn,
-        dropout=dropout,
-        angle_weight=angle_weight,
-        distance_weight=distance_weight,
-        **shared,
-    )
-    from training.dcg.train import train_dcg  # torch loads only when a command trains
-
-    result = train_dcg(
-        ws,
-        dataset=dataset,
-        embeddings=embeddings,
-        concepts=concepts,
-        config=config,
+    run = {k: given.pop(k) for k in RUN_FIELDS if k in given}
+    settings = {SETTING_NAMES.get(k, k): v for k, v in given.items() if k not in NOT_SETTINGS}
+    outcome = train(
+        workspace_of(ctx),
+        **run,
+        config_file=config,
+        settings=settings,
         resume=resume,
         name=name,
     )
-    print_run(result)
-    if stage == "all":
-        from training.drive.train import train_drive
-
-        drive_name = f"{name}-drive" if name else None
-        print_lines(train_drive(ws, from_run=result.run_id, config=drive, name=drive_name).lines())
+    if outcome.dcg is not None:
+        print_run(outcome.dcg)
+    if outcome.drive is not None:
+        print_lines(outcome.drive.lines())

@@ -41,7 +41,7 @@ class SyntheticResult:
     raw_id: str
     root: Path
     segments: int
-    cached: bool
+    cache_hit: bool
 
 
 def _render_planned(staging: Path, index: int, planned: PlannedSegment) -> int:
@@ -80,7 +80,7 @@ def generate_synthetic(
     root = ws.path("raw", raw_id)
     if ws.exists("raw", raw_id):
         log.info("cache hit: synthetic raw %s at %s", raw_id, root)
-        return SyntheticResult(raw_id, root, segments, cached=True)
+        return SyntheticResult(raw_id, root, segments, cache_hit=True)
     plan = plan_segments(segments, seed, float(seconds))
     with ws.publishing(
         "raw", raw_id, inputs={}, parameters=params, schema_version=SCHEMA_VERSION
@@ -99,7 +99,7 @@ def generate_synthetic(
             "routes": len({p.route_id for p in plan}),
         }
     log.info("synthetic raw %s: %d segments at %s", raw_id, segments, root)
-    return SyntheticResult(raw_id, root, segments, cached=False)
+    return SyntheticResult(raw_id, root, segments, cache_hit=False)
 
 
 def _render_all(

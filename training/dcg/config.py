@@ -2,32 +2,17 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
-from pipeline.core.devices import DEVICE_PATTERN
 from pipeline.core.errors import UsageError
-
-if TYPE_CHECKING:
-    from training.drive.config import DriveConfig
+from training.optim import OptimConfig, flat_settings, split_settings, without_runtime
 
 TASKS = {"angle": ("angle",), "distance": ("distance",), "multitask": ("angle", "distance")}
 TELEMETRY = ("previous", "none")
 ATTENTION = ("auto", "causal", "bidirectional")
-# Settings that change where or how fast a run goes, not what it computes: kept out of the run id.
-RUNTIME_FIELDS = ("device", "num_threads")
-
-
-def optimiser_checks(config: DCGConfig | DriveConfig) -> list[tuple[bool, str]]:
-    """(ok, message) for the settings DCG and DRIVE share: lr, decay, batch, epochs, threads."""
-    return [
-        (config.lr > 0 and config.weight_decay >= 0, "--lr must be > 0 and --weight-decay >= 0"),
-        (config.batch_size >= 1 and config.epochs >= 1, "--batch-size and --epochs must be >= 1"),
-        (
-            config.num_threads is None or config.num_threads >= 1,
-            f"--threads must be >= 1, not {config.num_threads}",
-        ),
-    ]
+# The paper pretrains DCG for 200 epochs with Adam at 1e-5 (OptimConfig's defaults).
+DCG_OPTIM = OptimConfig()
 
 
 @dataclass(frozen=True)
@@ -48,13 +33,7 @@ class DCGConfig:
     max_steps: int = 240
     angle_weight: float = 0.3
     distance_weight: float = 0.7
-    lr: float = 1e-5
-    weight_decay: float = 1e-5
-    batch_size: int = 4
-    epochs: int = 200
-    seed: int = 0
-    device: str = "cpu"
-    num_threads: int | None = None
+    optim: OptimConfig = DCG_OPTIM
 
     @property
     def targets(self) -> tuple[str, ...]:
@@ -80,15 +59,12 @@ class DCGConfig:
         return {"angle": self.angle_weight, "distance": self.distance_weight}
 
     def to_dict(self) -> dict:
-        """Every field, attention resolved: what config.json records and resume restores."""
-        return {**asdict(self), "attention": self.attention_mode}
+        """Every field (flat), attention resolved: what config.json records and resume restores."""
+        return {**flat_settings(self), "attention": self.attention_mode}
 
     def id_params(self) -> dict:
         """The parameters that define the run's results, for its content id."""
-        params = self.to_dict()
-        for name in RUNTIME_FIELDS:
-            params.pop(name)
-        return params
+        return without_runtime(self.to_dict())
 
     def validate(self) -> DCGConfig:
         """Raise a UsageError naming the option when a value cannot work; return self."""
@@ -99,22 +75,18 @@ class DCGConfig:
                 f"--telemetry must be previous or none, not {self.telemetry!r}",
             ),
             (self.attention in ATTENTION, f"--attention must be one of {', '.join(ATTENTION)}"),
-            (
-                bool(DEVICE_PATTERN.fullmatch(self.device)),
-                f"--device must be auto, cpu, cuda or cuda:N, not {self.device!r}",
-            ),
             (self.window >= 2 and self.window % 2 == 0, "--window must be an even number >= 2"),
             (self.heads >= 1 and self.layers >= 1, "--heads and --layers must be >= 1"),
             (self.d_model is None or self.d_model >= 1, "--d-model must be >= 1"),
             (self.ffn >= 1 and self.head_hidden >= 1, "--ffn and the head width must be >= 1"),
             (0 <= self.dropout < 1 and 0 <= self.head_dropout < 1, "dropout must be in [0, 1)"),
-            *optimiser_checks(self),
             (self.max_steps >= 1, "max_steps must be >= 1"),
             (self.angle_weight >= 0 and self.distance_weight >= 0, "loss weights must be >= 0"),
         ]
         for ok, message in checks:
             if not ok:
                 raise UsageError(message)
+        self.optim.validate()
         if self.task == "multitask" and self.angle_weight + self.distance_weight == 0:
             raise UsageError("--angle-weight and --distance-weight cannot both be 0")
         return self
@@ -126,34 +98,44 @@ PRESETS: dict[str, DCGConfig] = {
     # a small model, a larger learning rate and light dropout for the tiny training set. One
     # thread: the small model gains nothing from more, and a busy CPU slows it badly.
     "demo": DCGConfig(
-        epochs=60,
-        lr=1e-3,
         d_model=64,
         heads=4,
         ffn=256,
         head_hidden=64,
         dropout=0.1,
         head_dropout=0.1,
-        num_threads=1,
+        optim=OptimConfig(epochs=60, lr=1e-3, num_threads=1),
     ),
 }
+
+
+SETTINGS = tuple(f.name for f in fields(DCGConfig) if f.name != "optim") + tuple(
+    f.name for f in fields(OptimConfig)
+)
+
+
+def with_settings(config: DCGConfig, settings: dict[str, Any]) -> DCGConfig:
+    """config with some flat settings replaced (optimiser ones included); not validated."""
+    unknown = sorted(set(settings) - set(SETTINGS))
+    if unknown:
+        raise UsageError(f"unknown DCG settings: {', '.join(unknown)}")
+    own, optim = split_settings(settings)
+    return replace(config, **own, optim=replace(config.optim, **optim))
 
 
 def preset_config(preset: str = "paper", **overrides: object) -> DCGConfig:
     """A preset with some fields replaced (None leaves the preset's value; d_model 0: none)."""
     if preset not in PRESETS:
         raise UsageError(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
-    known = {f.name for f in fields(DCGConfig)}
-    unknown = sorted(set(overrides) - known)
+    unknown = sorted(set(overrides) - set(SETTINGS))
     if unknown:
         raise UsageError(f"unknown DCG settings: {', '.join(unknown)}")
     chosen = {k: v for k, v in overrides.items() if v is not None}
     if chosen.get("d_model") == 0:
         chosen["d_model"] = None  # 0 asks for no input projection
-    return replace(PRESETS[preset], **chosen).validate()
+    return with_settings(PRESETS[preset], chosen).validate()
 
 
 def config_from_dict(data: dict) -> DCGConfig:
-    """Rebuild a config saved in a run's config.json."""
-    known = {f.name for f in fields(DCGConfig)}
-    return DCGConfig(**{k: v for k, v in data.items() if k in known}).validate()
+    """Rebuild a config saved (flat) in a run's config.json; unknown keys are ignored."""
+    return with_settings(DCGConfig(), {k: v for k, v in data.items() if k in SETTINGS}).validate()

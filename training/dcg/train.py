@@ -200,12 +200,12 @@ def torch_threads(count: int | None) -> Iterator[None]:
 
 
 def _train(ws: Workspace, run_id: str, inputs: TrainInputs, config: DCGConfig) -> RunResult:
-    with torch_threads(config.num_threads):
+    with torch_threads(config.optim.num_threads):
         return _train_here(ws, run_id, inputs, config)
 
 
 def _train_here(ws: Workspace, run_id: str, inputs: TrainInputs, config: DCGConfig) -> RunResult:
-    device = resolve_device(config.device)
+    device = resolve_device(config.optim.device)
     train = load_data(ws, inputs, TRAIN, config.max_steps)
     val = load_data(ws, inputs, VALIDATION, config.max_steps)
     text = text_embeddings(ws, inputs.text_embeddings)
@@ -229,9 +229,18 @@ def _train_here(ws: Workspace, run_id: str, inputs: TrainInputs, config: DCGConf
         schema_version=runs.SCHEMA_VERSION,
     ) as (staging, manifest):
         runs.write_config(staging, {**meta, "model": spec.to_dict()})
-        torch.manual_seed(config.seed)
+        torch.manual_seed(config.optim.seed)
         model = build_model(spec, text, inputs.logit_scale, train).to(device)
-        outcome = fit(model, train, val, config, staging, device=device, meta=meta)
+        outcome = fit(
+            model,
+            train,
+            val,
+            config.optim,
+            staging,
+            device=device,
+            meta=meta,
+            weights=config.loss_weights,
+        )
         summary = run_summary(outcome.history, outcome.best_epoch, spec.targets)
         manifest.extra = {
             "stage": STAGE,

@@ -1,16 +1,67 @@
-"""DRIVE fine-tuning configuration: one dataclass, the presets, and their validation."""
+"""DRIVE fine-tuning configuration: the loss terms, the PGD attack, the presets and their checks.
+
+Torch-free, so the CLI can show these defaults without loading a model library.
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
 
 from pipeline.core.errors import UsageError
-from training.dcg.config import RUNTIME_FIELDS, optimiser_checks
-from training.drive.losses import DIVERGENCES, LOSS_NAMES
-from training.drive.pgd import PGDConfig
+from training.optim import OptimConfig, split_settings, without_runtime
 
+LOSS_NAMES = ("ci", "si", "co", "so")
+# The terms that compare a clean input with a perturbed one (the only ones PGD can move).
+PERTURBED = ("si", "so")
+DIVERGENCES = ("l1", "mse")
 NO_LOSSES = "none"
 LAMBDAS = {"ci": "lambda_ci", "si": "lambda_si", "co": "lambda_co", "so": "lambda_so"}
+SPACES = ("embedding", "pixel")
+NORMS = ("l2", "linf")
+INITS = ("random", "zero")
+DEFAULT_NORM = {"embedding": "l2", "pixel": "linf"}
+# The paper fine-tunes DRIVE for 40 epochs with the optimiser settings DCG uses.
+DRIVE_OPTIM = OptimConfig(epochs=40)
+
+
+@dataclass(frozen=True)
+class PGDConfig:
+    """The attack: steps of size alpha in an eps-ball of the given space and norm."""
+
+    steps: int = 5
+    alpha: float = 1e-3
+    eps: float = 0.08
+    space: str = "embedding"
+    norm: str | None = None
+    init: str = "random"
+
+    @property
+    def ball(self) -> str:
+        """The norm in use: --pgd-norm, else the space's default (embedding l2, pixel linf)."""
+        return self.norm or DEFAULT_NORM[self.space]
+
+    def validate(self) -> PGDConfig:
+        """Raise a UsageError naming the option when the attack is ill-posed; return self."""
+        if self.space not in SPACES:
+            raise UsageError(f"--pgd-space must be embedding or pixel, not {self.space!r}")
+        if self.norm is not None and self.norm not in NORMS:
+            raise UsageError(f"--pgd-norm must be l2 or linf, not {self.norm!r}")
+        if self.init not in INITS:
+            raise UsageError(f"--pgd-init must be random or zero, not {self.init!r}")
+        if not (self.eps > 0 and math.isfinite(self.eps)):
+            raise UsageError(f"--pgd-eps must be > 0, not {self.eps}")
+        if not self.alpha > 0:
+            raise UsageError(f"--pgd-alpha must be > 0, not {self.alpha}")
+        if self.alpha > self.eps:
+            raise UsageError(
+                f"--pgd-alpha {self.alpha} is larger than --pgd-eps {self.eps}: one step would "
+                "leave the ball; use a step no larger than the radius"
+            )
+        if self.steps < 0:
+            raise UsageError(f"--pgd-steps must be >= 0, not {self.steps}")
+        return self
 
 
 def parse_losses(text: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
@@ -45,13 +96,7 @@ class DriveConfig:
     pgd_space: str = "embedding"
     pgd_norm: str | None = None
     pgd_init: str = "random"
-    lr: float = 1e-5
-    weight_decay: float = 1e-5
-    batch_size: int = 4
-    epochs: int = 40
-    seed: int = 0
-    device: str = "cpu"
-    num_threads: int | None = None
+    optim: OptimConfig = DRIVE_OPTIM
 
     @property
     def pgd(self) -> PGDConfig:
@@ -73,10 +118,9 @@ class DriveConfig:
         return tuple(name for name in self.losses if self.weight(name) != 0)
 
     def id_params(self) -> dict:
-        """The parameters that define the run's results, for its content id."""
-        params = asdict(self)
-        for name in RUNTIME_FIELDS:
-            params.pop(name)
+        """The parameters that define the run's results (flat), for its content id."""
+        own = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "optim"}
+        params = without_runtime({**own, **asdict(self.optim)})
         params["losses"] = list(self.losses)
         params["pgd_norm"] = self.pgd.ball
         return params
@@ -93,7 +137,6 @@ class DriveConfig:
             (min(self.k1, self.k2) >= 1, f"--k1 and --k2 must be >= 1, not {self.k1}, {self.k2}"),
             (all(self.weight(t) >= 0 for t in LOSS_NAMES), "the lambdas must be >= 0"),
             (self.adapter_hidden >= 0, "--adapter-hidden must be >= 0 (0: no adapter)"),
-            *optimiser_checks(self),
             (
                 not self.finetune_clip or self.pgd_space == "pixel",
                 "--finetune-clip needs --pgd-space pixel (embedding space never runs CLIP)",
@@ -102,6 +145,7 @@ class DriveConfig:
         for ok, message in checks:
             if not ok:
                 raise UsageError(message)
+        self.optim.validate()
         if concepts is not None and max(self.k1, self.k2) > concepts:
             raise UsageError(
                 f"--k1 {self.k1} / --k2 {self.k2}: k cannot exceed the concept set's "
@@ -112,19 +156,38 @@ class DriveConfig:
 
 PRESETS: dict[str, DriveConfig] = {
     "paper": DriveConfig(),
-    "demo": DriveConfig(epochs=3, lr=3e-4, adapter_hidden=64),
+    "demo": DriveConfig(adapter_hidden=64, optim=OptimConfig(epochs=3, lr=3e-4)),
 }
+
+
+SETTINGS = tuple(f.name for f in fields(DriveConfig) if f.name != "optim") + tuple(
+    f.name for f in fields(OptimConfig)
+)
+
+
+def with_settings(config: DriveConfig, settings: dict[str, Any]) -> DriveConfig:
+    """config with some flat settings replaced (optimiser ones included); not validated."""
+    unknown = sorted(set(settings) - set(SETTINGS))
+    if unknown:
+        raise UsageError(f"unknown DRIVE settings: {', '.join(unknown)}")
+    own, optim = split_settings(settings)
+    if "losses" in own:
+        own["losses"] = parse_losses(own["losses"])
+    return replace(config, **own, optim=replace(config.optim, **optim))
 
 
 def drive_config(preset: str = "paper", **overrides: object) -> DriveConfig:
     """A preset with some fields replaced (None leaves the preset's value)."""
     if preset not in PRESETS:
         raise UsageError(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
-    known = {f.name for f in fields(DriveConfig)}
-    unknown = sorted(set(overrides) - known)
+    unknown = sorted(set(overrides) - set(SETTINGS))
     if unknown:
         raise UsageError(f"unknown DRIVE settings: {', '.join(unknown)}")
     chosen = {k: v for k, v in overrides.items() if v is not None}
-    if "losses" in chosen:
-        chosen["losses"] = parse_losses(chosen["losses"])
-    return replace(PRESETS[preset], **chosen).validate()
+    return with_settings(PRESETS[preset], chosen).validate()
+
+
+def drive_config_from_dict(data: dict) -> DriveConfig:
+    """Rebuild DRIVE's settings saved (flat) in a run's config.json; unknown keys are ignored."""
+    known = {k: v for k, v in data.items() if k in SETTINGS}
+    return with_settings(DriveConfig(), known)

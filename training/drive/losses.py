@@ -17,11 +17,6 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-LOSS_NAMES = ("ci", "si", "co", "so")
-# The terms that compare a clean input with a perturbed one (the only ones PGD can move).
-PERTURBED = ("si", "so")
-DIVERGENCES = ("l1", "mse")
-
 
 def topk_mask(scores: Tensor, k: int) -> Tensor:
     """Boolean [..., concepts]: True at each row's k highest scores."""

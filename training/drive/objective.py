@@ -8,8 +8,8 @@ import torch
 from torch import Tensor
 
 from training.data import Batch
-from training.drive.config import DriveConfig
-from training.drive.losses import PERTURBED, dependability_terms, topk_overlap
+from training.drive.config import PERTURBED, DriveConfig
+from training.drive.losses import dependability_terms, topk_overlap
 from training.drive.pgd import pgd
 from training.drive.views import View
 from training.losses import supervised_terms

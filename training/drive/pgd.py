@@ -14,56 +14,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-from pipeline.core.errors import UsageError
+from training.drive.config import PGDConfig
 
-SPACES = ("embedding", "pixel")
-NORMS = ("l2", "linf")
-INITS = ("random", "zero")
-DEFAULT_NORM = {"embedding": "l2", "pixel": "linf"}
 GRAD_EPS = 1e-12
-
-
-@dataclass(frozen=True)
-class PGDConfig:
-    """The attack: steps of size alpha in an eps-ball of the given space and norm."""
-
-    steps: int = 5
-    alpha: float = 1e-3
-    eps: float = 0.08
-    space: str = "embedding"
-    norm: str | None = None
-    init: str = "random"
-
-    @property
-    def ball(self) -> str:
-        """The norm in use: --pgd-norm, else the space's default (embedding l2, pixel linf)."""
-        return self.norm or DEFAULT_NORM[self.space]
-
-    def validate(self) -> PGDConfig:
-        """Raise a UsageError naming the option when the attack is ill-posed; return self."""
-        if self.space not in SPACES:
-            raise UsageError(f"--pgd-space must be embedding or pixel, not {self.space!r}")
-        if self.norm is not None and self.norm not in NORMS:
-            raise UsageError(f"--pgd-norm must be l2 or linf, not {self.norm!r}")
-        if self.init not in INITS:
-            raise UsageError(f"--pgd-init must be random or zero, not {self.init!r}")
-        if not (self.eps > 0 and math.isfinite(self.eps)):
-            raise UsageError(f"--pgd-eps must be > 0, not {self.eps}")
-        if not self.alpha > 0:
-            raise UsageError(f"--pgd-alpha must be > 0, not {self.alpha}")
-        if self.alpha > self.eps:
-            raise UsageError(
-                f"--pgd-alpha {self.alpha} is larger than --pgd-eps {self.eps}: one step would "
-                "leave the ball; use a step no larger than the radius"
-            )
-        if self.steps < 0:
-            raise UsageError(f"--pgd-steps must be >= 0, not {self.steps}")
-        return self
 
 
 def frame_norms(delta: Tensor, event_dims: int, norm: str) -> Tensor:

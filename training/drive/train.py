@@ -22,7 +22,7 @@ and teacher, on the validation split).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -33,7 +33,7 @@ from pipeline.core.workspace import LATEST, Workspace, check_name
 from training import runs
 from training.checkpoints import load_checkpoint, model_from_checkpoint
 from training.dcg import train as dcg
-from training.drive.config import PRESETS, DriveConfig
+from training.drive.config import PRESETS, DriveConfig, drive_config_from_dict
 from training.drive.objective import DriveLoss
 from training.drive.validation import EpochMetrics, dependability_summary
 from training.drive.views import EmbeddingView, image_tower, load_view_clip, pixel_view
@@ -137,7 +137,7 @@ def _finished(ws: Workspace, run_id: str) -> DriveResult:
         cache_hit=True,
         teacher=saved["teacher"],
         inputs=TrainInputs(**saved["inputs"]),
-        config=replace(DriveConfig(), **_drive_fields(saved["drive"])),
+        config=drive_config_from_dict(saved["drive"]),
         best_epoch=extra["best_epoch"],
         epochs=extra["epochs"],
         resumed_from=extra["epochs"],
@@ -146,14 +146,10 @@ def _finished(ws: Workspace, run_id: str) -> DriveResult:
     )
 
 
-def _drive_fields(saved: dict) -> dict:
-    return {**saved, "losses": tuple(saved["losses"])}
-
-
 def build_student(trained: dcg.TrainedModel, config: DriveConfig) -> DCGModel:
     """A trainable copy of the teacher's checkpoint with the adapter added (seeded init)."""
     student = model_from_checkpoint(trained.checkpoint).to(trained.model.g.text.device)
-    torch.manual_seed(config.seed)
+    torch.manual_seed(config.optim.seed)
     if config.adapter_hidden:
         student.add_adapter(config.adapter_hidden)
     return student.train()
@@ -179,7 +175,7 @@ def train_drive(
             raise UsageError(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
         config = PRESETS[preset]
     teacher_id = resolve_teacher(ws, from_run)
-    trained = dcg.load_trained(ws, teacher_id, device=config.device)
+    trained = dcg.load_trained(ws, teacher_id, device=config.optim.device)
     config = config.validate(trained.model.spec.concepts)
     inputs = trained.inputs
     run_id = runs.run_id(STAGE, {**inputs.ids(), "teacher": teacher_id}, config.id_params())
@@ -191,7 +187,7 @@ def train_drive(
 def _views(ws: Workspace, trained: dcg.TrainedModel, config: DriveConfig, train, val):
     if config.pgd_space == "embedding":
         return EmbeddingView(), EmbeddingView(), None
-    clip = load_view_clip(trained.inputs, ws, config.device, config.finetune_clip)
+    clip = load_view_clip(trained.inputs, ws, config.optim.device, config.finetune_clip)
     tower = image_tower(clip) if config.finetune_clip else None
     return (
         pixel_view(ws, trained.inputs, train, clip),
@@ -202,9 +198,9 @@ def _views(ws: Workspace, trained: dcg.TrainedModel, config: DriveConfig, train,
 
 def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveConfig):
     """Fine-tune the student from the teacher run and publish the run (resumes if interrupted)."""
-    if config.num_threads:
-        torch.set_num_threads(config.num_threads)
-    device = resolve_device(config.device)
+    if config.optim.num_threads:
+        torch.set_num_threads(config.optim.num_threads)
+    device = resolve_device(config.optim.device)
     inputs = trained.inputs
     max_steps = trained.model.spec.max_steps
     train = dcg.load_data(ws, inputs, TRAIN, max_steps)
@@ -214,7 +210,6 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
     train_view, val_view, tower = _views(ws, trained, config, train, val)
     if tower is not None:
         student.add_module(CLIP_TOWER, tower)  # its weights train and travel in checkpoints
-    fit_config = replace(trained.config, **_fit_fields(config))
     weights = {
         **trained.config.loss_weights,
         **{t: config.weight(t) for t in config.active},
@@ -233,7 +228,7 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
             student,
             train,
             val,
-            fit_config,
+            config.optim,
             staging,
             device=device,
             meta=meta,
@@ -289,9 +284,3 @@ def _run_meta(run_id: str, trained: dcg.TrainedModel, config: DriveConfig) -> di
         "teacher_config": teacher_config,
         "inputs": trained.inputs.to_dict(),
     }
-
-
-def _fit_fields(config: DriveConfig) -> dict:
-    """The optimisation settings the shared loop reads, from DRIVE's config."""
-    names = ("lr", "weight_decay", "batch_size", "epochs", "seed", "device", "num_threads")
-    return {name: getattr(config, name) for name in names}

@@ -14,8 +14,8 @@ import torch
 from pipeline.embed import cache
 from training.data import SplitData, batches
 from training.dcg import train as dcg
-from training.drive.config import DriveConfig
-from training.drive.losses import LOSS_NAMES, PERTURBED, topk_overlap
+from training.drive.config import LOSS_NAMES, PERTURBED, DriveConfig
+from training.drive.losses import topk_overlap
 from training.drive.objective import attack, config_terms
 from training.drive.views import View
 from training.inputs import VALIDATION
@@ -44,7 +44,7 @@ def dependability_metrics(
     sums = dict.fromkeys((*LOSS_NAMES, "topk_teacher", "topk_pgd"), 0.0)
     frames = 0
     device = teacher.g.text.device
-    for batch in batches(data, config.batch_size):
+    for batch in batches(data, config.optim.batch_size):
         batch = batch.to(device)
         x = view.start(batch)
         delta = attack(model, view, x, batch, PERTURBED, config, generator)
@@ -77,7 +77,7 @@ class EpochMetrics:
     config: DriveConfig
 
     def __call__(self, model: DCGModel, row: dict) -> dict[str, float]:
-        seed = self.config.seed + VAL_SEED_OFFSET
+        seed = self.config.optim.seed + VAL_SEED_OFFSET
         found = dependability_metrics(
             model, self.teacher, self.data, self.view, self.config, seed=seed
         )
@@ -104,7 +104,7 @@ def noise_overlap(model: DCGModel, clean: SplitData, noisy: SplitData, k: int) -
 
 def dependability_summary(ws, inputs, student, teacher, val, view, config) -> dict:
     """The manifest's dependability figures: student vs teacher under attack and cached noise."""
-    seed = config.seed + VAL_SEED_OFFSET
+    seed = config.optim.seed + VAL_SEED_OFFSET
     mine = dependability_metrics(student, teacher, val, view, config, seed=seed)
     theirs = dependability_metrics(teacher, teacher, val, view, config, seed=seed)
     noise = {}

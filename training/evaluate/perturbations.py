@@ -29,8 +29,7 @@ from concept_sets.layout import OP_PERTURB
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
 from training.data import SplitData, batches
-from training.drive.config import DriveConfig
-from training.drive.losses import PERTURBED
+from training.drive.config import PERTURBED, DriveConfig
 from training.drive.objective import attack
 from training.drive.views import EmbeddingView
 from training.model import DCGModel
