@@ -34,7 +34,7 @@ from pipeline.core.workspace import Workspace
 from pipeline.embed.frames import FrameDataset
 from pipeline.embed.stage import embed_images
 from pipeline.prepare import format as fmt
-from tests.dataset_factory import make_dataset
+from tests.factories.dataset import make_dataset
 
 
 def preloaded(ws: Workspace, dataset_id: str, clip: ClipModel) -> torch.Tensor:

@@ -27,7 +27,7 @@ from pipeline.clip.models import ClipModel, load_clip
 from pipeline.core.workspace import Workspace
 from pipeline.embed.stage import embed
 from pipeline.prepare import format as fmt
-from tests.dataset_factory import make_dataset
+from tests.factories.dataset import make_dataset
 from training.data import Batch, SplitData, batches, epoch_order
 from training.dcg.config import preset_config
 from training.dcg.train import build_model, load_data, model_spec

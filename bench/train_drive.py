@@ -22,7 +22,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.core.workspace import Workspace
-from tests.test_train_data import toy_workspace
+from tests.factories.toy import toy_workspace
 from training.data import epoch_order
 from training.dcg.config import preset_config
 from training.dcg.train import load_data, load_trained, train_dcg

@@ -60,11 +60,11 @@ class ConceptSet:
 
 @dataclass(frozen=True)
 class PublishedSet:
-    """The outcome of publishing: the id, the size, and whether the content was new."""
+    """The outcome of publishing: the id, the size, and whether the set was there already."""
 
     id: str
     size: int
-    created: bool
+    cache_hit: bool
 
 
 def statements_sha256(statements: list[str]) -> str:
@@ -122,8 +122,8 @@ def publish_set(
         raise ValueError("provenance needs one entry per statement")
     sha = statements_sha256(statements)
     artefact = set_id(statements)
-    created = not ws.exists(KIND, artefact)
-    if created:
+    cache_hit = ws.exists(KIND, artefact)
+    if not cache_hit:
         params = {"statements_sha256": sha}
         with ws.publishing(
             KIND, artefact, inputs={}, parameters=params, schema_version=SCHEMA_VERSION
@@ -139,8 +139,8 @@ def publish_set(
             }
     if name is not None:
         ws.set_alias(KIND, name, artefact)
-    log.debug("concept set %s (%d statements, new: %s)", artefact, len(statements), created)
-    return PublishedSet(artefact, len(statements), created)
+    log.debug("concept set %s (%d statements, cache hit: %s)", artefact, len(statements), cache_hit)
+    return PublishedSet(artefact, len(statements), cache_hit)
 
 
 def register_base_sets(ws: Workspace) -> dict[str, str]:

@@ -16,7 +16,7 @@ from pipeline.clip.train_config import parse_views, view_problems
 from pipeline.core.errors import InputDataError, UsageError
 from pipeline.core.workspace import Workspace
 from pipeline.prepare import format as fmt
-from tests.dataset_factory import make_dataset
+from tests.factories.dataset import make_dataset
 
 HEADER = "segment_id,frame_index,caption\n"
 runner = CliRunner()

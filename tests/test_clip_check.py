@@ -29,8 +29,8 @@ from pipeline.core.errors import InputDataError, NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
 from pipeline.results.query import run_query
 from pipeline.results.tables import table_path
-from tests.dataset_factory import make_dataset
-from tests.test_clip_train import make_scene_dataset
+from tests.factories.dataset import make_dataset
+from tests.factories.scenes import make_scene_dataset
 
 runner = CliRunner()
 

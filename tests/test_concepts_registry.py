@@ -30,7 +30,7 @@ def write(tmp_path, name, data: bytes):
 def test_id_is_the_content_hash_whatever_made_it(ws):
     first = publish_set(ws, STATEMENTS, operation="import", parameters={"file": "x"})
     again = publish_set(ws, list(STATEMENTS), operation="generate", parent="someone")
-    assert first.created and not again.created and first.id == again.id
+    assert not first.cache_hit and again.cache_hit and first.id == again.id
     expected = artifact_id(KIND, {}, {"statements_sha256": statements_sha256(STATEMENTS)}, 1)
     assert first.id == expected == set_id(STATEMENTS) and SCHEMA_VERSION == 1
     assert set_id(list(reversed(STATEMENTS))) != first.id

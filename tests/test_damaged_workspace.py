@@ -23,7 +23,7 @@ from pipeline.core.workspace import ALIASES, MANIFEST, Workspace, check_name
 from pipeline.embed import cache, readers
 from pipeline.embed import stage as embed
 from pipeline.results import tables as res
-from tests.test_train_data import Toy, toy_workspace
+from tests.factories.toy import Toy, toy_workspace
 from training import runs
 from training.dcg.config import preset_config
 from training.dcg.train import train_dcg

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
-from tests.test_train_data import TOY_CONCEPTS, Toy, toy_workspace
+from tests.factories.toy import TOY_CONCEPTS, Toy, toy_workspace
 from training import loop, runs
 from training.checkpoints import load_checkpoint, model_from_checkpoint
 from training.data import batches
@@ -31,13 +31,7 @@ DRIVE_TINY = dict(k1=3, k2=3, adapter_hidden=8, epochs=2, lr=1e-3, pgd_steps=2)
 SPLITS = {"train": 8, "validation": 2, "test": 1}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny tensors: one torch thread is many times faster than several on a busy machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -5,19 +5,21 @@ from __future__ import annotations
 from pathlib import Path
 
 import pyarrow.parquet as pq
+import pytest
 import torch
 
 from pipeline.clip.models import load_clip
 from pipeline.core.workspace import Workspace
 from pipeline.embed.stage import embed
-from tests.dataset_factory import make_dataset
-from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
+from tests.factories.dataset import make_dataset
 from training import runs
 from training.checkpoints import load_checkpoint
 from training.dcg.config import preset_config
 from training.dcg.train import train_dcg
 from training.drive.config import drive_config
 from training.drive.train import CLIP_TOWER, train_drive
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 FRAMES = {"train": 8, "validation": 4, "test": 2}
 

@@ -31,7 +31,7 @@ from pipeline.embed.readers import (
 )
 from pipeline.embed.stage import embed, embed_images
 from pipeline.prepare import format as fmt
-from tests.dataset_factory import make_dataset
+from tests.factories.dataset import make_dataset
 
 SIGMAS = (0.03, 0.3)
 FRAMES = {"train": 9, "validation": 4, "test": 3}

@@ -26,7 +26,7 @@ from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace, artifact_id
 from pipeline.embed import cache, readers
 from pipeline.results import tables as res
-from tests.test_train_data import _identity, _model_extra, toy_workspace
+from tests.factories.toy import toy_identity, toy_model_extra, toy_workspace
 from training.dcg.config import preset_config
 from training.dcg.train import load_data, load_trained, train_dcg
 from training.drive.config import drive_config
@@ -66,7 +66,7 @@ def _noisy_cache(ws: Workspace, clean_id: str, sigmas: tuple[float, ...]) -> str
     """A copy of an image cache that also holds noisy variants at the given sigmas."""
     source = ws.path(cache.KIND, clean_id)
     extra = ws.manifest(cache.KIND, clean_id).extra
-    params = {"content": cache.IMAGE, "clip": _identity("toy-clip"), "sigmas": list(sigmas)}
+    params = {"content": cache.IMAGE, "clip": toy_identity("toy-clip"), "sigmas": list(sigmas)}
     image_id = artifact_id(cache.KIND, {"dataset": extra["dataset"]}, params, 1)
     rng = np.random.default_rng(11)
     with ws.publishing(
@@ -106,8 +106,8 @@ def _perturbed_set(ws: Workspace, base: str, text_id: str, rate: float) -> str:
     text = readers.load_text_embeddings(ws, text_id).float().numpy().copy()
     text[:changed] += np.random.default_rng(changed).normal(scale=0.5, size=text[:changed].shape)
     text /= np.linalg.norm(text, axis=1, keepdims=True)
-    perturbed_text = cache.text_cache_id(set_id, _identity("toy-clip"))
-    params = {"content": cache.TEXT, "clip": _identity("toy-clip")}
+    perturbed_text = cache.text_cache_id(set_id, toy_identity("toy-clip"))
+    params = {"content": cache.TEXT, "clip": toy_identity("toy-clip")}
     with ws.publishing(
         cache.KIND,
         perturbed_text,
@@ -116,7 +116,11 @@ def _perturbed_set(ws: Workspace, base: str, text_id: str, rate: float) -> str:
         schema_version=cache.SCHEMA_VERSION,
     ) as (staging, manifest):
         np.save(staging / cache.TEXT_FILE, text.astype(cache.DTYPE))
-        manifest.extra = {**_model_extra("toy-clip"), "content": cache.TEXT, "concept_set": set_id}
+        manifest.extra = {
+            **toy_model_extra("toy-clip"),
+            "content": cache.TEXT,
+            "concept_set": set_id,
+        }
     return set_id
 
 

@@ -14,7 +14,7 @@ from pipeline.comma2k19 import hub
 from pipeline.comma2k19.hub import download_chunks, hub_store
 from pipeline.core.errors import InputDataError, NotFoundError, OfflineError, UsageError
 from pipeline.core.workspace import Workspace
-from tests.hub_server import REPO_ID, FakeHub, closed_endpoint, serve_hub, tiny_chunk_zip
+from tests.factories.hub import REPO_ID, FakeHub, closed_endpoint, serve_hub, tiny_chunk_zip
 
 NEW_ZIPS = {1: tiny_chunk_zip(1, segments=3), 2: tiny_chunk_zip(2)}
 OLD_ZIP = tiny_chunk_zip(1, segments=1)

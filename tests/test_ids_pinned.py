@@ -8,13 +8,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from pipeline.core.workspace import Workspace
 from pipeline.embed.stage import embed
 from pipeline.prepare.segment import PrepareConfig
 from pipeline.prepare.sources import SourceSpec
 from pipeline.prepare.stage import prepare
-from tests.dataset_factory import make_dataset
-from tests.test_train_data import toy_workspace
+from tests.factories.dataset import make_dataset
+from tests.factories.toy import toy_workspace
 from training.dcg.config import preset_config
 from training.dcg.train import train_dcg
 from training.drive.config import drive_config
@@ -43,6 +45,7 @@ def test_factory_and_toy_ids_are_unchanged(tmp_path: Path) -> None:
     assert (toy.concepts, toy.text) == ("1df6dc6c2eea2d82", "494d96fe8c87dfad")
 
 
+@pytest.mark.usefixtures("one_thread")
 def test_dcg_and_drive_run_ids_are_unchanged(tmp_path: Path) -> None:
     toy = toy_workspace(tmp_path)
     config = preset_config("demo", **DCG_TINY)

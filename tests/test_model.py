@@ -9,25 +9,8 @@ import torch
 import torch.nn.functional as F
 
 from pipeline.core.errors import InputDataError, UsageError
-from training.model import SIGNALS, TELEMETRY_FEATURES, DCGModel, ModelSpec, TemporalEncoder
-
-K, D = 6, 10
-
-
-def tiny_spec(**overrides) -> ModelSpec:
-    values = dict(concepts=K, embed_dim=D, d_model=8, heads=2, layers=2, ffn=16, head_hidden=8)
-    return ModelSpec(**{**values, **overrides})
-
-
-def tiny_model(seed: int = 0, **overrides) -> DCGModel:
-    torch.manual_seed(seed)
-    return DCGModel(tiny_spec(**overrides), torch.randn(K, D), logit_scale=100.0).eval()
-
-
-def random_signals(batch: int, steps: int) -> torch.Tensor:
-    signals = torch.randn(batch, steps, len(SIGNALS))
-    signals[0, 3, SIGNALS.index("distance")] = float("nan")  # no lead at one step
-    return signals
+from tests.factories.models import D, K, random_signals, tiny_model, tiny_spec
+from training.model import SIGNALS, TELEMETRY_FEATURES, TemporalEncoder
 
 
 def allowed_keys(i: int, valid: list[bool], window: int, attention: str) -> list[int]:

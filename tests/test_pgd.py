@@ -6,11 +6,12 @@ import pytest
 import torch
 
 from pipeline.core.errors import UsageError
-from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
-from tests.test_model import random_signals, tiny_model
+from tests.factories.models import random_signals, tiny_model
 from training.drive.config import PGDConfig
 from training.drive.losses import dependability_terms
 from training.drive.pgd import frame_norms, pgd, project
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 B, T, D = 2, 12, 10
 

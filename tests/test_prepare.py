@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import json
-import shutil
-from pathlib import Path
 
 import duckdb
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import yaml
-from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.comma2k19 import layout
@@ -20,38 +17,21 @@ from pipeline.core.errors import InputDataError, UsageError
 from pipeline.core.workspace import Workspace
 from pipeline.prepare import format as fmt
 from pipeline.prepare import stage as prepare_module
-from pipeline.prepare.segment import PrepareConfig
 from pipeline.prepare.sources import SourceSpec
 from pipeline.prepare.stage import merge_parts, prepare
-from pipeline.synthetic.segment import save_array
-from tests import factories
-
-SMALL = PrepareConfig(
-    segment_steps=16, min_steps=4, max_no_lead_share=1.0, split_fractions=(0.5, 0.25, 0.25)
-)
-runner = CliRunner()
+from tests.factories import raw as factories
+from tests.factories.prepare import SMALL, dataset_rows, prepare_dir, prepare_with_options, runner
 
 
-def _prepare_dir(ws: Workspace, tree: Path, config: PrepareConfig = SMALL, **kw):
-    return prepare(ws, source=SourceSpec(kind="dir", path=tree), config=config, **kw)
-
-
-def _rows(result) -> list[dict]:
-    tables = [pq.read_table(p) for s in fmt.SPLITS for p in fmt.split_shards(result.path, s)]
-    rows = [r for t in tables for r in t.to_pylist()]
-    return sorted(rows, key=lambda r: (r["segment_id"], r["frame_index"]))
-
-
-@pytest.fixture(scope="module")
-def prepared(raw_tree, tmp_path_factory):
-    ws = Workspace(tmp_path_factory.mktemp("ws"))
-    return _prepare_dir(ws, raw_tree), raw_tree
+def test_the_shared_prepared_dataset_has_rows_in_every_split(prepared):
+    result, _ = prepared
+    assert all(result.frames[split] > 0 for split in fmt.SPLITS), result.frames
 
 
 def test_rows_follow_the_signals_on_the_boot_clock(prepared):
     result, tree = prepared
     refs = {r.segment_id: r for r in discover_dir(tree)}
-    rows = _rows(result)
+    rows = dataset_rows(result)
     assert rows and {r["segment_id"] for r in rows} <= set(refs)
     for sid in {r["segment_id"] for r in rows}:
         with open_segment(refs[sid]) as files:
@@ -83,7 +63,7 @@ def test_rows_follow_the_signals_on_the_boot_clock(prepared):
 def test_images_are_224_jpegs(prepared):
     import cv2
 
-    row = _rows(prepared[0])[0]
+    row = dataset_rows(prepared[0])[0]
     image = cv2.imdecode(np.frombuffer(row["image"], np.uint8), cv2.IMREAD_COLOR)
     assert image.shape == (224, 224, 3)
 
@@ -125,7 +105,7 @@ def test_datasets_and_duckdb_read_the_output(prepared):
 
 
 def test_no_route_in_two_splits(prepared):
-    rows = _rows(prepared[0])
+    rows = dataset_rows(prepared[0])
     by_route: dict[str, set] = {}
     for r in rows:
         by_route.setdefault(r["route_id"], set()).add(r["split"])
@@ -135,25 +115,25 @@ def test_no_route_in_two_splits(prepared):
 def test_second_run_is_a_cache_hit_with_the_same_id(prepared, tmp_path):
     result, tree = prepared
     ws = Workspace(result.path.parents[1])
-    again = _prepare_dir(ws, tree)
+    again = prepare_dir(ws, tree)
     assert again.cache_hit and again.dataset_id == result.dataset_id
 
 
 def test_workers_and_partitions_give_the_same_dataset(prepared, tmp_path):
     result, tree = prepared
     ws = Workspace(tmp_path / "ws")
-    pooled = _prepare_dir(ws, tree, workers=2)
-    assert pooled.dataset_id == result.dataset_id and _rows(pooled) == _rows(result)
+    pooled = prepare_dir(ws, tree, workers=2)
+    assert pooled.dataset_id == result.dataset_id and dataset_rows(pooled) == dataset_rows(result)
     ws2 = Workspace(tmp_path / "ws2")
-    parts = [_prepare_dir(ws2, tree, num_shards=2, shard_index=i) for i in (0, 1)]
+    parts = [prepare_dir(ws2, tree, num_shards=2, shard_index=i) for i in (0, 1)]
     assert all(p.kind == "part" for p in parts)
     merged = merge_parts(ws2, parts=[p.dataset_id for p in parts])
-    assert merged.dataset_id == result.dataset_id and _rows(merged) == _rows(result)
+    assert merged.dataset_id == result.dataset_id and dataset_rows(merged) == dataset_rows(result)
 
 
 def test_merge_refuses_incomplete_parts(prepared, tmp_path):
     ws = Workspace(tmp_path / "ws")
-    part = _prepare_dir(ws, prepared[1], num_shards=2, shard_index=0)
+    part = prepare_dir(ws, prepared[1], num_shards=2, shard_index=0)
     with pytest.raises(Exception, match="shard indices"):
         merge_parts(ws, parts=[part.dataset_id])
 
@@ -171,11 +151,11 @@ def test_interrupted_run_resumes_without_redoing_segments(raw_tree, tmp_path, mo
 
     monkeypatch.setattr(prepare_module, "run_segment", flaky)
     with pytest.raises(KeyboardInterrupt):
-        _prepare_dir(ws, raw_tree)
+        prepare_dir(ws, raw_tree)
     assert not list(ws.kind_dir("dataset").glob("*/manifest.json"))
     first = list(calls[:2])
     calls.clear()
-    result = _prepare_dir(ws, raw_tree)
+    result = prepare_dir(ws, raw_tree)
     assert set(calls).isdisjoint(first) and len(calls) == len(discover_dir(raw_tree)) - 2
     assert result.frames
 
@@ -186,8 +166,8 @@ def test_zip_source_matches_dir_and_rejects_unsafe_members(prepared, tmp_path):
     archive = factories.zip_tree(tree, tmp_path / "Chunk_1.zip", extra_members=hostile)
     ws = Workspace(tmp_path / "ws")
     zipped = prepare(ws, source=SourceSpec(kind="zip", path=archive), config=SMALL)
-    strip = [{k: v for k, v in r.items() if k != "split"} for r in _rows(zipped)]
-    assert strip == [{k: v for k, v in r.items() if k != "split"} for r in _rows(result)]
+    strip = [{k: v for k, v in r.items() if k != "split"} for r in dataset_rows(zipped)]
+    assert strip == [{k: v for k, v in r.items() if k != "split"} for r in dataset_rows(result)]
     rejects = pq.read_table(zipped.path / fmt.REJECTS).to_pylist()
     unsafe = {r["segment_id"] for r in rejects if r["reason"] == "unsafe_member_name"}
     assert unsafe == {"../evil.txt", "/etc/evil"}
@@ -209,13 +189,6 @@ def test_truncated_zip_and_non_comma_folder_are_one_line_errors(prepared, tmp_pa
         app, ["-w", str(ws), "prepare", "--source", "dir", "--path", str(tmp_path / "junk")]
     )
     assert out.exit_code == InputDataError.exit_code and "not a Comma2k19 tree" in out.output
-
-
-def prepare_with_options(workspace: Path, *args: str):
-    """`pipeline prepare --source dir --path . ARGS` through the CLI, for option checks."""
-    return runner.invoke(
-        app, ["-w", str(workspace), "prepare", "--source", "dir", "--path", ".", *args]
-    )
 
 
 @pytest.mark.parametrize(
@@ -271,7 +244,7 @@ def test_cli_prepares_synthetic_and_names_it(tmp_path):
 
 
 def test_hub_source_end_to_end_records_the_revision(prepared, tmp_path, monkeypatch):
-    from tests.hub_server import closed_endpoint, serve_hub
+    from tests.factories.hub import closed_endpoint, serve_hub
 
     result, tree = prepared
     data = factories.zip_tree(tree, tmp_path / "Chunk_1.zip").read_bytes()
@@ -283,128 +256,11 @@ def test_hub_source_end_to_end_records_the_revision(prepared, tmp_path, monkeypa
     info = json.loads((hubbed.path / fmt.INFO).read_text())
     assert info["source"]["revision"] == sha
     assert info["source"]["files"] == {"1": "raw_data/Chunk_1.zip"}
-    assert len(_rows(hubbed)) == len(_rows(result))
+    assert len(dataset_rows(hubbed)) == len(dataset_rows(result))
     monkeypatch.setenv("HF_ENDPOINT", closed_endpoint())
     out = runner.invoke(app, ["-w", str(tmp_path / "ws2"), "prepare", "--chunks", "1"])
     assert out.exit_code == 5 and "--source synthetic" in out.output
     assert "Traceback" not in out.output
-
-
-def _drop_frames(d: Path) -> None:
-    """Lose 1.5 s of frame times in the middle, as a recorder gap leaves them."""
-    times = np.load(d / layout.FRAME_TIMES)
-    save_array(d / layout.FRAME_TIMES, np.delete(times, np.arange(20, 50)))
-
-
-def _clone(segment_dir: Path, root: Path, k: int) -> Path:
-    """A copy of one segment as route k of its own, so each can carry one kind of damage."""
-    target = root / "Chunk_1" / f"00000000000000{k:02d}|2018-01-01--00-00-{k:02d}" / "0"
-    shutil.copytree(segment_dir, target)
-    return target
-
-
-def test_bad_segments_are_rejected_with_their_reason(raw_tree, tmp_path):
-    good = factories.segment_dirs(raw_tree)[0]
-    root = tmp_path / "bad"
-    damage = {
-        "kept": lambda d: None,
-        "missing_array": lambda d: factories.delete_array(d, layout.SPEED_VALUE),
-        "missing_video": lambda d: (d / layout.VIDEO).unlink(),
-        "nan_in_array": lambda d: factories.fill_nan(d, "steering_angle", 0.2),
-        "empty_array": lambda d: factories.make_empty(d, "radar"),
-        "video_shorter_than_frame_times": lambda d: factories.truncate_video(d, 0.4),
-        "corrupt_video": lambda d: factories.corrupt_video(d),
-        "can_coverage": lambda d: factories.cut_coverage_gap(d, 1.0, 2.5),
-        "frame_gap": _drop_frames,
-    }
-    expected = {}
-    for k, (reason, hurt) in enumerate(damage.items()):
-        segment = _clone(good, root, k)
-        hurt(segment)
-        expected[f"{segment.parent.name}/0"] = reason
-    result = _prepare_dir(Workspace(tmp_path / "ws"), root)
-    rejects = pq.read_table(result.path / fmt.REJECTS).to_pylist()
-    got = {r["segment_id"]: r["reason"] for r in rejects}
-    assert all(r["detail"] for r in rejects)
-    kept = {r["segment_id"] for r in _rows(result)}
-    assert kept == {sid for sid, reason in expected.items() if reason == "kept"}
-    assert got == {sid: reason for sid, reason in expected.items() if reason != "kept"}
-
-
-def test_all_rejected_is_a_one_line_error(raw_tree, tmp_path):
-    root = tmp_path / "bad"
-    factories.delete_array(_clone(factories.segment_dirs(raw_tree)[0], root, 0), layout.RADAR_T)
-    out = runner.invoke(
-        app,
-        [
-            "-w",
-            str(tmp_path / "ws"),
-            "prepare",
-            "--source",
-            "dir",
-            "--path",
-            str(root),
-            "--segment-steps",
-            "16",
-            "--min-steps",
-            "4",
-        ],
-    )
-    assert out.exit_code == InputDataError.exit_code
-    assert "every segment was rejected (missing_array)" in out.output
-
-
-def _cut_frame_times(d: Path) -> None:
-    times = np.load(d / layout.FRAME_TIMES)
-    save_array(d / layout.FRAME_TIMES, times[:40])
-
-
-def _drop_lead(d: Path) -> None:
-    t, value = np.load(d / layout.RADAR_T), np.load(d / layout.RADAR_VALUE)
-    away = np.abs(value[:, layout.RADAR_LATERAL]) > 2.0
-    save_array(d / layout.RADAR_T, t[away])
-    save_array(d / layout.RADAR_VALUE, value[away])
-
-
-def _stand_still(d: Path) -> None:
-    save_array(d / layout.SPEED_VALUE, np.zeros_like(np.load(d / layout.SPEED_VALUE)))
-
-
-def test_quality_filters_reject_short_lead_less_and_standing_segments(raw_tree, tmp_path):
-    good = factories.segment_dirs(raw_tree)[0]
-    root = tmp_path / "filtered"
-    damage = {
-        "kept": None,
-        "too_few_steps": _cut_frame_times,
-        "no_lead": _drop_lead,
-        "zero_speed": _stand_still,
-    }
-    expected = {}
-    for k, (reason, hurt) in enumerate(damage.items()):
-        segment = _clone(good, root, k)
-        if hurt:
-            hurt(segment)
-        expected[f"{segment.parent.name}/0"] = reason
-    strict = PrepareConfig(segment_steps=16, min_steps=16, max_no_lead_share=0.5)
-    result = _prepare_dir(Workspace(tmp_path / "ws"), root, config=strict)
-    rejects = pq.read_table(result.path / fmt.REJECTS).to_pylist()
-    assert {r["segment_id"]: r["reason"] for r in rejects} == {
-        sid: reason for sid, reason in expected.items() if reason != "kept"
-    }
-
-
-def test_duplicate_segment_folders_are_rejected_once(raw_tree, tmp_path):
-    good = factories.segment_dirs(raw_tree)[0]
-    root = tmp_path / "dup"
-    first = _clone(good, root, 0)
-    copy = root / "Chunk_2" / first.parent.name / "0"
-    shutil.copytree(first, copy)
-    result = _prepare_dir(Workspace(tmp_path / "ws"), root, workers=2)
-    rejects = pq.read_table(result.path / fmt.REJECTS).to_pylist()
-    assert [(r["segment_id"], r["reason"]) for r in rejects] == [
-        (f"{first.parent.name}/0", "duplicate_segment")
-    ]
-    assert {r["segment_id"] for r in _rows(result)} == {f"{first.parent.name}/0"}
 
 
 def test_unexpected_failures_are_retried_not_published(raw_tree, tmp_path, monkeypatch):
@@ -421,17 +277,17 @@ def test_unexpected_failures_are_retried_not_published(raw_tree, tmp_path, monke
 
     monkeypatch.setattr(prepare_module, "process_segment", flaky)
     with pytest.raises(InputDataError, match=r"failed unexpectedly.*rerun to retry"):
-        _prepare_dir(ws, raw_tree)
+        prepare_dir(ws, raw_tree)
     assert not ws.manifests("dataset")
     monkeypatch.setattr(prepare_module, "process_segment", real)
-    result = _prepare_dir(ws, raw_tree)
-    assert victim in {r["segment_id"] for r in _rows(result)}
+    result = prepare_dir(ws, raw_tree)
+    assert victim in {r["segment_id"] for r in dataset_rows(result)}
 
 
 def test_merge_refuses_parts_of_different_partitions(prepared, tmp_path):
     ws = Workspace(tmp_path / "ws")
-    two = _prepare_dir(ws, prepared[1], num_shards=2, shard_index=0)
-    three = _prepare_dir(ws, prepared[1], num_shards=3, shard_index=1)
+    two = prepare_dir(ws, prepared[1], num_shards=2, shard_index=0)
+    three = prepare_dir(ws, prepared[1], num_shards=3, shard_index=1)
     with pytest.raises(UsageError, match="different --num-shards"):
         merge_parts(ws, parts=[two.dataset_id, three.dataset_id])
 
@@ -442,7 +298,7 @@ def test_upper_case_zip_names_are_read_as_zips(prepared, tmp_path):
     zipped = prepare(
         Workspace(tmp_path / "ws"), source=SourceSpec(kind="zip", path=archive), config=SMALL
     )
-    assert len(_rows(zipped)) == len(_rows(result))
+    assert len(dataset_rows(zipped)) == len(dataset_rows(result))
 
 
 def test_a_kept_segment_whose_rows_are_gone_is_redone(tmp_path):

@@ -24,8 +24,8 @@ from pipeline.prepare.segment import PrepareConfig
 from pipeline.prepare.sources import FINGERPRINT_EDGE_BYTES, SourceSpec, dir_fingerprint
 from pipeline.prepare.stage import prepare
 from pipeline.synthetic.segment import save_array
-from tests import factories
-from tests.test_prepare import prepare_with_options
+from tests.factories import raw as factories
+from tests.factories.prepare import prepare_with_options
 
 SMALL = PrepareConfig(
     segment_steps=16, min_steps=4, max_no_lead_share=1.0, split_fractions=(1.0, 0.0, 0.0)

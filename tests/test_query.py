@@ -11,7 +11,7 @@ from pipeline.cli import app
 from pipeline.core.errors import UsageError
 from pipeline.core.workspace import Workspace
 from pipeline.results.query import format_result, run_query
-from tests.test_results import DCG, DRIVE, metric_rows, write_sample
+from tests.factories.results import DCG, DRIVE, metric_rows, write_sample
 
 runner = CliRunner()
 

@@ -13,7 +13,7 @@ from pipeline.core.errors import NotFoundError
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
 from pipeline.results.report import ablation_label, build_report
-from tests.test_results import DCG, DRIVE, write_sample
+from tests.factories.results import DCG, DRIVE, write_sample
 
 runner = CliRunner()
 

@@ -20,7 +20,7 @@ from pipeline.synthetic.plan import plan_segments
 from pipeline.synthetic.render import Renderer
 from pipeline.synthetic.segment import CURVE_THRESHOLD_DEG, frame_states, look_of, render_segment
 from pipeline.synthetic.signals import RouteSignals
-from tests import factories
+from tests.factories import raw as factories
 
 SEGMENTS, SECONDS, SEED = 4, 3.0, 7
 

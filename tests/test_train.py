@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from pipeline.core.errors import InputDataError, NotFoundError, UsageError
-from tests.test_train_data import TOY_CONCEPTS, TOY_SPLITS, Toy, publish_concepts, toy_workspace
+from tests.factories.toy import TOY_CONCEPTS, TOY_SPLITS, Toy, publish_concepts, toy_workspace
 from training import loop, losses, runs
 from training.checkpoints import load_checkpoint
 from training.dcg.config import preset_config

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.cli.train import SETTING_NAMES
-from tests.test_train_data import toy_workspace
+from tests.factories.toy import toy_workspace
 from training import runs
 from training.dcg.config import SETTINGS as DCG_SETTINGS
 from training.dcg.config import DCGConfig

@@ -28,6 +28,11 @@ MAX_CHARS_HELP = "Drop statements longer than this many characters."
 OVERLAP_HELP = "Drop a statement whose content-word overlap with a kept one is at least this."
 
 
+def _state(published) -> str:
+    """How a stage's first line names a published set: made, or found (a cache hit)."""
+    return "cache hit" if published.cache_hit else "made"
+
+
 def say(text: str) -> None:
     out_console.print(text, markup=False, highlight=False, soft_wrap=True)
 
@@ -93,8 +98,9 @@ def import_command(
     """Register a statement file as a set."""
     result = import_set(workspace_of(ctx), file, name=name)
     say(
-        f"concepts {result.published.id} ({result.published.size} statements, "
-        f"{len(result.warnings)} warnings recorded in its manifest)"
+        f"{_state(result.published)}: concepts {result.published.id} "
+        f"({result.published.size} statements, {len(result.warnings)} warnings recorded in its "
+        "manifest)"
     )
 
 
@@ -144,7 +150,7 @@ def filter_command(
     )
     print_dropped(result.dropped)
     say(
-        f"concepts {result.parent} -> {result.published.id} "
+        f"{_state(result.published)}: concepts {result.published.id} from {result.parent} "
         f"({result.published.size} kept, {len(result.dropped)} dropped)"
     )
 
@@ -178,8 +184,9 @@ def generate_command(
     )
     print_dropped(result.dropped)
     say(
-        f"concepts {result.published.id} ({result.published.size} statements from "
-        f"{result.generator}, {len(result.dropped)} dropped)"
+        f"{_state(result.published)}: concepts {result.published.id} "
+        f"({result.published.size} statements from {result.generator}, "
+        f"{len(result.dropped)} dropped)"
     )
 
 

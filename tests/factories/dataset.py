@@ -8,7 +8,7 @@ meta/info.json. Used by the embed tests and bench/embed.py, which need a dataset
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 import cv2
 import numpy as np
@@ -87,36 +87,65 @@ def make_dataset(
     )
     corrupt = list(corrupt_jpeg_rows)
     params = {
-        "factory": "tests.dataset_factory",
+        "factory": "tests.dataset_factory",  # its first module name: kept, so ids stay
         "frames": counts,
         "seed": seed,
         "corrupt": sorted(corrupt),
         "shards": shards_per_split,
         "segments": segments_per_split,
     }
+    rng = np.random.default_rng(seed)
+
+    def split_table(split: str) -> pa.Table | None:
+        frames = counts[split]
+        if not frames:
+            return None
+        bad = {row for name, row in corrupt if name == split}
+        return pa.table(
+            _split_rows(split, frames, segments_per_split, seed, bad, rng), schema=fmt.FRAME_SCHEMA
+        )
+
+    return publish_dataset(ws, params, list(counts), split_table, shards=shards_per_split)
+
+
+def publish_dataset(
+    ws: Workspace,
+    params: dict,
+    splits: list[str],
+    split_table: Callable[[str], pa.Table | None],
+    *,
+    shards: int = 1,
+) -> str:
+    """Publish a prepared dataset (shards, meta/info.json, card) of each split's table; its id.
+
+    The one publisher of every test dataset: split_table(split) gives a split's rows in
+    FRAME_SCHEMA (None leaves the split out), called in the order of splits.
+    """
     dataset_id = artifact_id(fmt.KIND, {}, params, fmt.SCHEMA_VERSION)
     if ws.exists(fmt.KIND, dataset_id):
         return dataset_id
-    rng = np.random.default_rng(seed)
     with ws.publishing(
         fmt.KIND, dataset_id, inputs={}, parameters=params, schema_version=fmt.SCHEMA_VERSION
     ) as (staging, manifest):
         (staging / fmt.DATA_DIR).mkdir()
-        splits = {}
-        for split, frames in counts.items():
-            if not frames:
+        written = {}
+        for split in splits:
+            table = split_table(split)
+            if table is None:
                 continue
-            bad = {row for name, row in corrupt if name == split}
-            rows = _split_rows(split, frames, segments_per_split, seed, bad, rng)
-            table = pa.table(rows, schema=fmt.FRAME_SCHEMA)
-            bounds = np.linspace(0, frames, min(shards_per_split, frames) + 1).astype(int)
+            frames = table.num_rows
+            bounds = np.linspace(0, frames, min(shards, frames) + 1).astype(int)
             for index, (start, stop) in enumerate(itertools.pairwise(bounds)):
                 name = fmt.shard_name(split, index, len(bounds) - 1)
                 pq.write_table(table.slice(start, stop - start), staging / name)
-            splits[split] = {"frames": frames, "shards": len(bounds) - 1}
+            written[split] = {"frames": frames, "shards": len(bounds) - 1}
         (staging / fmt.META_DIR).mkdir()
-        info = {"id": dataset_id, "frames": sum(counts.values()), "splits": splits}
+        info = {
+            "id": dataset_id,
+            "frames": sum(w["frames"] for w in written.values()),
+            "splits": written,
+        }
         write_json_atomic(staging / fmt.INFO, info)
         (staging / fmt.CARD).write_text("# Synthetic test dataset\n")
-        manifest.extra = {"splits": splits}
+        manifest.extra = {"splits": written}
     return dataset_id

@@ -1,0 +1,1 @@
+"""Test factories: raw trees, datasets, the toy workspace, caches, results; bench uses them too."""
