@@ -31,16 +31,9 @@ from training.dcg.config import preset_config
 from training.dcg.train import load_data, load_trained, train_dcg
 from training.drive.config import drive_config
 from training.drive.train import train_drive
-from training.evaluate.grid import EvalGrid
+from training.evaluate.grid import DEFAULT_P1, DEFAULT_P2, EvalGrid, check_levels
 from training.evaluate.metrics import error_metrics, topk_overlap
-from training.evaluate.perturbations import (
-    DEFAULT_P1,
-    DEFAULT_P2,
-    adversarial_images,
-    attack_config,
-    check_levels,
-    with_parameter_noise,
-)
+from training.evaluate.perturbations import adversarial_images, attack_config, with_parameter_noise
 from training.evaluate.stage import RunEvaluation, evaluate, evaluate_run, latest_runs
 
 runner = CliRunner()

@@ -9,11 +9,19 @@ import typer
 from rich.table import Table
 
 from pipeline.cli.app import app
-from pipeline.cli.common import handles_errors, out_console, workspace_of
+from pipeline.cli.common import (
+    DATA_PANEL,
+    MODEL_PANEL,
+    OPTIMISER_PANEL,
+    OUTPUT_PANEL,
+    default_of,
+    handles_errors,
+    out_console,
+    workspace_of,
+)
 from pipeline.clip.check import TOP_K, CheckResult, check_clip
-from pipeline.clip.source import TINY
 from pipeline.clip.train import ClipTrainResult, train_clip
-from pipeline.clip.train_config import TrainConfig
+from pipeline.clip.train_config import LR_FROM_SCRATCH, LR_PRETRAINED, TrainConfig
 
 clip_app = typer.Typer(
     help="Train a CLIP on (frame, caption) pairs and check its concept scores.",
@@ -95,32 +103,69 @@ def _print_check(result: CheckResult) -> None:
 @handles_errors
 def train_command(
     ctx: typer.Context,
-    dataset: str = typer.Option("latest", help="Prepared dataset: id, name or 'latest'."),
-    init: str = typer.Option(TINY, help="tiny, NAME[:PRETRAINED], an open_clip folder, clip:ID."),
+    dataset: str = typer.Option(
+        default_of(train_clip, "dataset"),
+        help="Prepared dataset: id, name or 'latest'.",
+        rich_help_panel=DATA_PANEL,
+    ),
+    init: str = typer.Option(
+        default_of(train_clip, "init"),
+        help="tiny, NAME[:PRETRAINED], an open_clip folder, clip:ID.",
+        rich_help_panel=MODEL_PANEL,
+    ),
     captions: Path | None = typer.Option(
-        None, help="Caption file (.parquet/.csv: segment_id, frame_index, caption) [scene]."
+        None,
+        help="Caption file (.parquet/.csv: segment_id, frame_index, caption); default: scene "
+        "captions.",
+        rich_help_panel=DATA_PANEL,
     ),
-    epochs: int = typer.Option(DEFAULTS.epochs, help="Passes over the training frames."),
-    batch_size: int = typer.Option(DEFAULTS.batch_size, help="Pairs per contrastive batch."),
+    epochs: int = typer.Option(
+        DEFAULTS.epochs, help="Passes over the training frames.", rich_help_panel=OPTIMISER_PANEL
+    ),
+    batch_size: int = typer.Option(
+        DEFAULTS.batch_size, help="Pairs per contrastive batch.", rich_help_panel=OPTIMISER_PANEL
+    ),
     lr: float | None = typer.Option(
-        None, help="Peak learning rate [1e-3 from a random init, 1e-5 from trained weights]."
+        None,
+        help=f"Peak learning rate (default: {LR_FROM_SCRATCH:g} from a random init, "
+        f"{LR_PRETRAINED:g} from trained weights).",
+        rich_help_panel=OPTIMISER_PANEL,
     ),
-    weight_decay: float = typer.Option(DEFAULTS.weight_decay, help="AdamW weight decay."),
-    warmup: float = typer.Option(DEFAULTS.warmup, help="Share of the steps spent warming up."),
-    seed: int = typer.Option(DEFAULTS.seed, help="Seed of captions and batch order."),
+    weight_decay: float = typer.Option(
+        DEFAULTS.weight_decay, help="AdamW weight decay.", rich_help_panel=OPTIMISER_PANEL
+    ),
+    warmup: float = typer.Option(
+        DEFAULTS.warmup,
+        help="Share of the steps spent warming up.",
+        rich_help_panel=OPTIMISER_PANEL,
+    ),
+    seed: int = typer.Option(
+        DEFAULTS.seed, help="Seed of captions and batch order.", rich_help_panel=OPTIMISER_PANEL
+    ),
     frame_stride: int = typer.Option(
-        DEFAULTS.frame_stride, help="Train on every Nth frame of a segment."
+        DEFAULTS.frame_stride,
+        help="Train on every Nth frame of a segment.",
+        rich_help_panel=DATA_PANEL,
     ),
     views: str = typer.Option(
         ",".join(DEFAULTS.views),
         help="Caption views, one loss each: all or an attribute; VIEW@SHARE joins after that "
         "share of the epochs (scene captions only).",
+        rich_help_panel=DATA_PANEL,
     ),
     mirror: bool = typer.Option(
-        DEFAULTS.mirror, help="Train on each frame and its mirror image (curve swapped)."
+        DEFAULTS.mirror,
+        help="Train on each frame and its mirror image (curve swapped).",
+        rich_help_panel=DATA_PANEL,
     ),
-    device: str = typer.Option("auto", help="auto | cpu | cuda."),
-    name: str | None = typer.Option(None, help="Alias for the trained CLIP."),
+    device: str = typer.Option(
+        default_of(train_clip, "device"),
+        help="auto | cpu | cuda | cuda:N.",
+        rich_help_panel=OUTPUT_PANEL,
+    ),
+    name: str | None = typer.Option(
+        None, help="Alias for the trained CLIP.", rich_help_panel=OUTPUT_PANEL
+    ),
 ) -> None:
     """Contrastive training of an open_clip model; publishes it for --clip clip:ID."""
     result = train_clip(
@@ -149,14 +194,22 @@ def train_command(
 @handles_errors
 def check_command(
     ctx: typer.Context,
-    clip: str = typer.Option(TINY, help="tiny, NAME[:PRETRAINED], local-dir:PATH or clip:ID."),
+    clip: str = typer.Option(
+        default_of(check_clip, "clip"), help="tiny, NAME[:PRETRAINED], local-dir:PATH or clip:ID."
+    ),
     clip_checkpoint: Path | None = typer.Option(
         None, help="Local CLIP state dict for the --clip architecture."
     ),
-    concepts: str = typer.Option("base", help="Concept set id or name."),
-    dataset: str = typer.Option("latest", help="Prepared dataset: id, name or 'latest'."),
-    split: str = typer.Option("test", help="train | validation | test."),
-    device: str = typer.Option("auto", help="auto | cpu | cuda."),
+    concepts: str = typer.Option(
+        default_of(check_clip, "concepts"), help="Concept set id or name."
+    ),
+    dataset: str = typer.Option(
+        default_of(check_clip, "dataset"), help="Prepared dataset: id, name or 'latest'."
+    ),
+    split: str = typer.Option(default_of(check_clip, "split"), help="train | validation | test."),
+    device: str = typer.Option(
+        default_of(check_clip, "device"), help="auto | cpu | cuda | cuda:N."
+    ),
 ) -> None:
     """AUROC per scene attribute of the concept scores; printed and stored in the results."""
     result = check_clip(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import inspect
 import logging
 from collections.abc import Callable
 from typing import Any
@@ -30,6 +31,11 @@ OUTPUT_PANEL = "Output"
 def workspace_of(ctx: typer.Context) -> Workspace:
     """The workspace chosen by the global --workspace option."""
     return ctx.find_root().obj
+
+
+def default_of(func: Callable, name: str) -> Any:
+    """A library function's default for one keyword, so an option shows and uses that value."""
+    return inspect.signature(func).parameters[name].default
 
 
 def given_options(ctx: typer.Context, values: dict[str, Any]) -> dict[str, Any]:

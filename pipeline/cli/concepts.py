@@ -12,10 +12,10 @@ from concept_sets.filtering import filter_set
 from concept_sets.generate import DEFAULT_COUNT, generate_set
 from concept_sets.layout import BASE, MAX_CHARS, NEAR_DUPLICATE_OVERLAP
 from concept_sets.llm import DEFAULT_KEY_ENV
-from concept_sets.perturb import perturb_sets
+from concept_sets.perturb import DEFAULT_RATE, perturb_sets
 from concept_sets.registry import list_sets, load_set
 from pipeline.cli.app import app
-from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
+from pipeline.cli.common import default_of, handles_errors, out_console, parse_list, workspace_of
 
 concepts_app = typer.Typer(
     help="Versioned concept sets: shipped, imported, generated, filtered and perturbed.",
@@ -160,7 +160,9 @@ def filter_command(
 def generate_command(
     ctx: typer.Context,
     count: int = typer.Option(DEFAULT_COUNT, help="Statements to make."),
-    seed: int = typer.Option(0, help="Seed of the template order (and the LLM request)."),
+    seed: int = typer.Option(
+        default_of(generate_set, "seed"), help="Seed of the template order (and the LLM request)."
+    ),
     llm_url: str | None = typer.Option(
         None, help="OpenAI-compatible base URL, e.g. http://127.0.0.1:8000/v1 (default: templates)."
     ),
@@ -194,9 +196,11 @@ def generate_command(
 @handles_errors
 def perturb_command(
     ctx: typer.Context,
-    rate: float | None = typer.Option(None, help="Share of statements to reword [0.1]."),
+    rate: float | None = typer.Option(
+        None, help=f"Share of statements to reword (default: {DEFAULT_RATE:g})."
+    ),
     rates: str | None = typer.Option(None, help="Several rates, e.g. 0.05,0.1,0.15."),
-    seed: int = typer.Option(0, help="Seed of the draws."),
+    seed: int = typer.Option(default_of(perturb_sets, "seed"), help="Seed of the draws."),
     source: str = typer.Option(
         BASE, "--from", help="Set to perturb; base is the shipped highway set."
     ),

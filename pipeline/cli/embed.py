@@ -7,9 +7,24 @@ from pathlib import Path
 import typer
 
 from pipeline.cli.app import app
-from pipeline.cli.common import handles_errors, out_console, workspace_of
+from pipeline.cli.common import (
+    DATA_PANEL,
+    MODEL_PANEL,
+    OUTPUT_PANEL,
+    default_of,
+    handles_errors,
+    out_console,
+    workspace_of,
+)
 from pipeline.embed.cache import parse_sigmas
-from pipeline.embed.stage import DEFAULT_BATCH, DEFAULT_CLIP, DEFAULT_NOISE, EmbedResult, embed
+from pipeline.embed.stage import (
+    DEFAULT_BATCH,
+    DEFAULT_CLIP,
+    DEFAULT_NOISE,
+    MAX_GPU_WORKERS,
+    EmbedResult,
+    embed,
+)
 
 
 def _print_result(result: EmbedResult) -> None:
@@ -28,26 +43,48 @@ def _print_result(result: EmbedResult) -> None:
 @handles_errors
 def embed_command(
     ctx: typer.Context,
-    dataset: str = typer.Option("latest", help="Prepared dataset: id, name or 'latest'."),
+    dataset: str = typer.Option(
+        default_of(embed, "dataset"),
+        help="Prepared dataset: id, name or 'latest'.",
+        rich_help_panel=DATA_PANEL,
+    ),
     clip: str = typer.Option(
         DEFAULT_CLIP,
         help="NAME[:PRETRAINED], tiny (offline, untrained), local-dir:PATH or clip:ID.",
+        rich_help_panel=MODEL_PANEL,
     ),
     clip_checkpoint: Path | None = typer.Option(
-        None, help="Local CLIP state dict for the --clip architecture."
+        None,
+        help="Local CLIP state dict for the --clip architecture.",
+        rich_help_panel=MODEL_PANEL,
     ),
     concepts: list[str] | None = typer.Option(
-        None, help="Concept set id or name, repeatable (default: every registered set)."
+        None,
+        help="Concept set id or name, repeatable (default: every registered set).",
+        rich_help_panel=DATA_PANEL,
     ),
     noise: str = typer.Option(
-        ",".join(map(str, DEFAULT_NOISE)), help="Pixel noise sigmas, comma-separated, or 'none'."
+        ",".join(map(str, DEFAULT_NOISE)),
+        help="Pixel noise sigmas, comma-separated, or 'none'.",
+        rich_help_panel=DATA_PANEL,
     ),
-    batch_size: int = typer.Option(DEFAULT_BATCH, help="Frames per batch."),
+    batch_size: int = typer.Option(
+        DEFAULT_BATCH, help="Frames per batch.", rich_help_panel=OUTPUT_PANEL
+    ),
     workers: int | None = typer.Option(
-        None, help="JPEG decoding workers (0: in-process) [0 on CPU, up to 8 on GPU]."
+        None,
+        help="JPEG decoding workers (0: in-process; default: 0 on CPU, up to "
+        f"{MAX_GPU_WORKERS} on GPU).",
+        rich_help_panel=OUTPUT_PANEL,
     ),
-    device: str = typer.Option("auto", help="auto | cpu | cuda."),
-    name: str | None = typer.Option(None, help="Alias for the image embeddings."),
+    device: str = typer.Option(
+        default_of(embed, "device"),
+        help="auto | cpu | cuda | cuda:N.",
+        rich_help_panel=OUTPUT_PANEL,
+    ),
+    name: str | None = typer.Option(
+        None, help="Alias for the image embeddings.", rich_help_panel=OUTPUT_PANEL
+    ),
 ) -> None:
     """CLIP embeddings of every frame (clean and noisy) and of each concept set, cached."""
     result = embed(

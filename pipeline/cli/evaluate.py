@@ -5,10 +5,35 @@ from __future__ import annotations
 import typer
 
 from pipeline.cli.app import app
-from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
+from pipeline.cli.common import (
+    DATA_PANEL,
+    OUTPUT_PANEL,
+    PGD_PANEL,
+    handles_errors,
+    out_console,
+    parse_list,
+    workspace_of,
+)
 from pipeline.core.errors import UsageError
+from training.drive.config import DriveConfig
+from training.evaluate.grid import (
+    DEFAULT_BATCH,
+    DEFAULT_DEVICE,
+    DEFAULT_P1,
+    DEFAULT_P2,
+    DEFAULT_P3,
+    DEFAULT_SPLIT,
+    EvalGrid,
+)
 
 LEVELS = "comma-separated or 'none' to skip (default: the paper's"
+GRID = "Perturbation grid"
+GRID_DEFAULTS = EvalGrid()
+
+
+def _tuple(values: tuple) -> str:
+    """A default tuple as the option takes it: 0.03,0.08,0.1."""
+    return ",".join(f"{v:g}" for v in values)
 
 
 def _levels(text: str | None, option: str) -> tuple[float, ...] | None:
@@ -36,31 +61,57 @@ def _p2(text: str | None) -> dict:
 def evaluate_command(
     ctx: typer.Context,
     run: list[str] | None = typer.Option(
-        None, "--run", help="Run id, prefix or name (repeatable; default: latest DCG and DRIVE)."
+        None,
+        "--run",
+        help="Run id, prefix or name (repeatable; default: latest DCG and DRIVE).",
+        rich_help_panel=DATA_PANEL,
     ),
-    split: str = typer.Option("test", help="Dataset split to evaluate on."),
-    p1: str | None = typer.Option(None, help=f"P1 image-noise sigmas, {LEVELS}: 0.03,0.08,0.1)."),
+    split: str = typer.Option(
+        DEFAULT_SPLIT, help="Dataset split to evaluate on.", rich_help_panel=DATA_PANEL
+    ),
+    p1: str | None = typer.Option(
+        None, help=f"P1 image-noise sigmas, {LEVELS}: {_tuple(DEFAULT_P1)}).", rich_help_panel=GRID
+    ),
     p2: str | None = typer.Option(
         None,
-        help=f"P2 synonym rates, {LEVELS}: 0.05,0.1,0.15); 'retrain' or 'retrain:RATES' trains "
-        "a fresh DCG per perturbed set instead of swapping its text embeddings in.",
+        help=f"P2 synonym rates, {LEVELS}: {_tuple(DEFAULT_P2)}); 'retrain' or 'retrain:RATES' "
+        "trains a fresh DCG per perturbed set instead of swapping its text embeddings in.",
+        rich_help_panel=GRID,
     ),
-    p3: str | None = typer.Option(None, help=f"P3 parameter sigmas, {LEVELS}: 0.01,0.02,0.03)."),
-    p3_draws: int | None = typer.Option(None, help="Seeded draws per P3 sigma (default: 5)."),
-    pgd: bool = typer.Option(True, "--pgd/--no-pgd", help="Embedding-space PGD attack."),
+    p3: str | None = typer.Option(
+        None, help=f"P3 parameter sigmas, {LEVELS}: {_tuple(DEFAULT_P3)}).", rich_help_panel=GRID
+    ),
+    p3_draws: int = typer.Option(
+        GRID_DEFAULTS.p3_draws, help="Seeded draws per P3 sigma.", rich_help_panel=GRID
+    ),
+    pgd: bool = typer.Option(
+        GRID_DEFAULTS.pgd,
+        "--pgd/--no-pgd",
+        help="Embedding-space PGD attack.",
+        rich_help_panel=PGD_PANEL,
+    ),
     pgd_eps: float | None = typer.Option(
-        None, help="PGD radius (default: the run's training eps, else 0.08)."
+        None,
+        help=f"PGD radius (default: the run's training eps, else {DriveConfig.pgd_eps:g}).",
+        rich_help_panel=PGD_PANEL,
     ),
-    k: str | None = typer.Option(
-        None, help="Top-k sizes for the overlap, comma-separated (default: 10)."
+    k: str = typer.Option(
+        _tuple(GRID_DEFAULTS.ks),
+        help="Top-k sizes for the overlap, comma-separated.",
+        rich_help_panel=GRID,
     ),
-    seed: int = typer.Option(0, help="Seed of the P3 draws and the PGD start."),
-    device: str = typer.Option("cpu", help="auto | cpu | cuda."),
-    batch_size: int = typer.Option(4, help="Segments per batch."),
+    seed: int = typer.Option(
+        GRID_DEFAULTS.seed, help="Seed of the P3 draws and the PGD start.", rich_help_panel=GRID
+    ),
+    device: str = typer.Option(
+        DEFAULT_DEVICE, help="auto | cpu | cuda | cuda:N.", rich_help_panel=OUTPUT_PANEL
+    ),
+    batch_size: int = typer.Option(
+        DEFAULT_BATCH, help="Segments per batch.", rich_help_panel=OUTPUT_PANEL
+    ),
 ) -> None:
     """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet."""
-    from training.evaluate.grid import EvalGrid
-    from training.evaluate.stage import evaluate
+    from training.evaluate.stage import evaluate  # torch loads only when a command evaluates
 
     if batch_size < 1:
         raise UsageError(f"--batch-size {batch_size}: must be at least 1")
@@ -70,7 +121,7 @@ def evaluate_command(
         "p3": _levels(p3, "--p3"),
         "p3_draws": p3_draws,
         "pgd_eps": pgd_eps,
-        "ks": tuple(parse_list(k, int, "--k")) if k is not None else None,
+        "ks": tuple(parse_list(k, int, "--k")),
     }
     grid = EvalGrid(pgd=pgd, seed=seed, **{n: v for n, v in given.items() if v is not None})
     found = evaluate(

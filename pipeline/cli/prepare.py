@@ -7,12 +7,22 @@ from pathlib import Path
 import typer
 
 from pipeline.cli.app import app
-from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
+from pipeline.cli.common import (
+    DATA_PANEL,
+    OUTPUT_PANEL,
+    default_of,
+    handles_errors,
+    out_console,
+    parse_list,
+    workspace_of,
+)
 from pipeline.prepare.segment import PrepareConfig
 from pipeline.prepare.sources import SourceSpec
 from pipeline.prepare.stage import PrepareResult, merge_parts, prepare
 
 DEFAULTS = PrepareConfig()
+SOURCE = SourceSpec()
+FRAMES, FILTERS, SPLIT = "Frames", "Filters", "Split"
 
 
 def _print_result(result: PrepareResult) -> None:
@@ -30,35 +40,95 @@ def _print_result(result: PrepareResult) -> None:
 @handles_errors
 def prepare_command(
     ctx: typer.Context,
-    source: str = typer.Option("hub", help="hub | zip | dir | synthetic."),
-    path: Path | None = typer.Option(None, help="Chunk zip (zip) or extracted tree (dir)."),
-    chunks: str = typer.Option("1,2,3", help="Hub chunk numbers, comma-separated."),
-    revision: str | None = typer.Option(None, help="Hub revision (default: main)."),
-    segments: int = typer.Option(8, help="Synthetic: number of segments."),
-    seed: int = typer.Option(0, help="Synthetic: generator seed."),
-    seconds: float = typer.Option(60.0, help="Synthetic: segment length in seconds."),
-    fps: float = typer.Option(DEFAULTS.fps, help="Kept frames per second."),
-    segment_steps: int = typer.Option(DEFAULTS.segment_steps, help="Steps kept per segment."),
-    min_steps: int | None = typer.Option(None, help="Reject shorter segments [segment-steps]."),
-    size: int = typer.Option(DEFAULTS.size, help="Output frame side in pixels."),
-    resize: str = typer.Option(DEFAULTS.resize, help="squash (DCG) | center-crop."),
-    jpeg_quality: int = typer.Option(DEFAULTS.jpeg_quality, help="JPEG quality 1-100."),
-    lead_lateral_m: float = typer.Option(DEFAULTS.lead_lateral_m, help="Lead lane half-width."),
-    lead_max_age_s: float = typer.Option(DEFAULTS.lead_max_age_s, help="Max radar track age."),
-    can_max_gap_s: float = typer.Option(DEFAULTS.can_max_gap_s, help="Max CAN sample gap."),
-    max_frame_offset_s: float = typer.Option(
-        DEFAULTS.max_frame_offset_s, help="Reject segments whose kept frame is this far off grid."
+    source: str = typer.Option(
+        SOURCE.kind, help="hub | zip | dir | synthetic.", rich_help_panel=DATA_PANEL
     ),
-    max_zero_speed_share: float = typer.Option(DEFAULTS.max_zero_speed_share),
-    max_no_lead_share: float = typer.Option(DEFAULTS.max_no_lead_share),
-    max_uncovered_share: float = typer.Option(DEFAULTS.max_uncovered_share),
-    split_by: str = typer.Option(DEFAULTS.split_by, help="route | segment (DCG)."),
-    split: str = typer.Option("0.85,0.05,0.10", help="train,validation,test shares."),
-    split_seed: int = typer.Option(DEFAULTS.split_seed, help="Seed of the split."),
-    workers: int = typer.Option(1, help="Worker processes over segments."),
-    num_shards: int = typer.Option(1, help="Prepare only part i of N (see prepare-merge)."),
-    shard_index: int = typer.Option(0, help="Which part (0-based) with --num-shards."),
-    name: str | None = typer.Option(None, help="Alias for the dataset."),
+    path: Path | None = typer.Option(
+        None, help="Chunk zip (zip) or extracted tree (dir).", rich_help_panel=DATA_PANEL
+    ),
+    chunks: str = typer.Option(
+        ",".join(map(str, SOURCE.chunks)),
+        help="Hub chunk numbers, comma-separated.",
+        rich_help_panel=DATA_PANEL,
+    ),
+    revision: str | None = typer.Option(
+        None, help="Hub revision (default: main).", rich_help_panel=DATA_PANEL
+    ),
+    segments: int = typer.Option(
+        SOURCE.segments, help="Synthetic: number of segments.", rich_help_panel=DATA_PANEL
+    ),
+    seed: int = typer.Option(
+        SOURCE.seed, help="Synthetic: generator seed.", rich_help_panel=DATA_PANEL
+    ),
+    seconds: float = typer.Option(
+        SOURCE.seconds, help="Synthetic: segment length in seconds.", rich_help_panel=DATA_PANEL
+    ),
+    fps: float = typer.Option(DEFAULTS.fps, help="Kept frames per second.", rich_help_panel=FRAMES),
+    segment_steps: int = typer.Option(
+        DEFAULTS.segment_steps, help="Steps kept per segment.", rich_help_panel=FRAMES
+    ),
+    min_steps: int | None = typer.Option(
+        None, help="Reject shorter segments (default: --segment-steps).", rich_help_panel=FILTERS
+    ),
+    size: int = typer.Option(
+        DEFAULTS.size, help="Output frame side in pixels.", rich_help_panel=FRAMES
+    ),
+    resize: str = typer.Option(
+        DEFAULTS.resize, help="squash (DCG) | center-crop.", rich_help_panel=FRAMES
+    ),
+    jpeg_quality: int = typer.Option(
+        DEFAULTS.jpeg_quality, help="JPEG quality 1-100.", rich_help_panel=FRAMES
+    ),
+    lead_lateral_m: float = typer.Option(
+        DEFAULTS.lead_lateral_m, help="Lead lane half-width.", rich_help_panel=FRAMES
+    ),
+    lead_max_age_s: float = typer.Option(
+        DEFAULTS.lead_max_age_s, help="Max radar track age.", rich_help_panel=FRAMES
+    ),
+    can_max_gap_s: float = typer.Option(
+        DEFAULTS.can_max_gap_s, help="Max CAN sample gap.", rich_help_panel=FRAMES
+    ),
+    max_frame_offset_s: float = typer.Option(
+        DEFAULTS.max_frame_offset_s,
+        help="Reject segments whose kept frame is this far off grid.",
+        rich_help_panel=FILTERS,
+    ),
+    max_zero_speed_share: float = typer.Option(
+        DEFAULTS.max_zero_speed_share, rich_help_panel=FILTERS
+    ),
+    max_no_lead_share: float = typer.Option(DEFAULTS.max_no_lead_share, rich_help_panel=FILTERS),
+    max_uncovered_share: float = typer.Option(
+        DEFAULTS.max_uncovered_share, rich_help_panel=FILTERS
+    ),
+    split_by: str = typer.Option(
+        DEFAULTS.split_by, help="route | segment (DCG).", rich_help_panel=SPLIT
+    ),
+    split: str = typer.Option(
+        ",".join(f"{v:g}" for v in DEFAULTS.split_fractions),
+        help="train,validation,test shares.",
+        rich_help_panel=SPLIT,
+    ),
+    split_seed: int = typer.Option(
+        DEFAULTS.split_seed, help="Seed of the split.", rich_help_panel=SPLIT
+    ),
+    workers: int = typer.Option(
+        default_of(prepare, "workers"),
+        help="Worker processes over segments.",
+        rich_help_panel=OUTPUT_PANEL,
+    ),
+    num_shards: int = typer.Option(
+        default_of(prepare, "num_shards"),
+        help="Prepare only part i of N (see prepare-merge).",
+        rich_help_panel=OUTPUT_PANEL,
+    ),
+    shard_index: int = typer.Option(
+        default_of(prepare, "shard_index"),
+        help="Which part (0-based) with --num-shards.",
+        rich_help_panel=OUTPUT_PANEL,
+    ),
+    name: str | None = typer.Option(
+        None, help="Alias for the dataset.", rich_help_panel=OUTPUT_PANEL
+    ),
 ) -> None:
     """Comma2k19 (hub, zip, folder or synthetic) to a prepared dataset of Parquet shards."""
     config = PrepareConfig(

@@ -1,30 +1,47 @@
-"""The evaluation grid: which perturbation levels, top-k sizes and P2 mode; and one grid cell."""
+"""The evaluation grid: which perturbation levels, top-k sizes and P2 mode; and one grid cell.
+
+Torch-free, so the CLI can show these defaults without loading a model library.
+"""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 from pipeline.core.errors import UsageError
 from pipeline.results import tables as res
-from training.evaluate.perturbations import (
-    DEFAULT_P1,
-    DEFAULT_P2,
-    DEFAULT_P3,
-    DEFAULT_P3_DRAWS,
-    check_levels,
-)
 
+DEFAULT_P1 = (0.03, 0.08, 0.10)
+DEFAULT_P2 = (0.05, 0.10, 0.15)
+DEFAULT_P3 = (0.01, 0.02, 0.03)
+DEFAULT_P3_DRAWS = 5
+# Each level lies in (0, 1] (P2's rate in (0, 1)): perturbation -> (option, 1 allowed).
+LEVEL_OPTIONS = {
+    "p1": ("--p1", True),
+    "p2": ("--p2", False),
+    "p3": ("--p3", True),
+    "pgd": ("--pgd-eps", True),
+}
 DEFAULT_K = (10,)
-
-
+# What `pipeline evaluate` runs on unless told otherwise.
+DEFAULT_SPLIT = "test"
+DEFAULT_DEVICE = "cpu"
+DEFAULT_BATCH = 4
 # P2: swap the perturbed set's text embeddings into the same model, or retrain DCG on it.
 P2_SWAP = "swap"
-
-
 P2_RETRAIN = "retrain"
-
-
 P2_MODES = (P2_SWAP, P2_RETRAIN)
+
+
+def check_levels(perturbation: str, levels: Sequence[float]) -> tuple[float, ...]:
+    """Distinct, ascending levels of one perturbation, each inside its range (UsageError)."""
+    option, one_allowed = LEVEL_OPTIONS[perturbation]
+    for level in levels:
+        if not (math.isfinite(level) and level > 0 and (level <= 1 if one_allowed else level < 1)):
+            interval = "(0, 1]" if one_allowed else "(0, 1)"
+            raise UsageError(f"{option} level {level:g} is out of range: it must lie in {interval}")
+    return tuple(sorted({round(float(level), 6) for level in levels}))
 
 
 @dataclass(frozen=True)

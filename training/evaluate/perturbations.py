@@ -26,7 +26,7 @@ import torch
 
 from concept_sets.layout import KIND as CONCEPTS_KIND
 from concept_sets.layout import OP_PERTURB
-from pipeline.core.errors import NotFoundError, UsageError
+from pipeline.core.errors import NotFoundError
 from pipeline.core.workspace import Workspace
 from training.data import SplitData, batches
 from training.drive.config import PERTURBED, DriveConfig
@@ -34,30 +34,9 @@ from training.drive.objective import attack
 from training.drive.views import EmbeddingView
 from training.model import DCGModel
 
-DEFAULT_P1 = (0.03, 0.08, 0.10)
-DEFAULT_P2 = (0.05, 0.10, 0.15)
-DEFAULT_P3 = (0.01, 0.02, 0.03)
-DEFAULT_P3_DRAWS = 5
 EMBEDDING = "embedding"
 # The training attack's settings an evaluation attack keeps (eps and norm: embedding space only).
 PGD_FIELDS = ("pgd_steps", "pgd_alpha", "pgd_init", "divergence")
-# Each level lies in (0, 1] (P2's rate in (0, 1)): perturbation -> (option, 1 allowed).
-LEVEL_OPTIONS = {
-    "p1": ("--p1", True),
-    "p2": ("--p2", False),
-    "p3": ("--p3", True),
-    "pgd": ("--pgd-eps", True),
-}
-
-
-def check_levels(perturbation: str, levels: Sequence[float]) -> tuple[float, ...]:
-    """Distinct, ascending levels of one perturbation, each inside its range (UsageError)."""
-    option, one_allowed = LEVEL_OPTIONS[perturbation]
-    for level in levels:
-        if not (math.isfinite(level) and level > 0 and (level <= 1 if one_allowed else level < 1)):
-            interval = "(0, 1]" if one_allowed else "(0, 1)"
-            raise UsageError(f"{option} level {level:g} is out of range: it must lie in {interval}")
-    return tuple(sorted({round(float(level), 6) for level in levels}))
 
 
 def perturbed_sets(ws: Workspace, base: str, rates: Sequence[float]) -> dict[float, str]:

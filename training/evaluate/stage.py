@@ -29,7 +29,7 @@ from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
 from training import runs as run_layout
-from training.evaluate.grid import EvalGrid
+from training.evaluate.grid import DEFAULT_BATCH, DEFAULT_DEVICE, DEFAULT_SPLIT, EvalGrid
 from training.evaluate.rows import (
     concept_rows,
     headline,
@@ -42,7 +42,6 @@ from training.evaluate.scoring import Evaluator, load_run
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SPLIT = "test"
 DEFAULT_STAGES = ("dcg", "drive")
 
 
@@ -90,8 +89,8 @@ def evaluate_run(
     *,
     split: str = DEFAULT_SPLIT,
     grid: EvalGrid | None = None,
-    device: str = "cpu",
-    batch_size: int = 4,
+    device: str = DEFAULT_DEVICE,
+    batch_size: int = DEFAULT_BATCH,
 ) -> RunEvaluation:
     """Evaluate one finished run under the grid and write its rows to the results tables."""
     grid = (grid or EvalGrid()).validate()
@@ -138,8 +137,8 @@ def evaluate(
     runs: Sequence[str] | None = None,
     split: str = DEFAULT_SPLIT,
     grid: EvalGrid | None = None,
-    device: str = "cpu",
-    batch_size: int = 4,
+    device: str = DEFAULT_DEVICE,
+    batch_size: int = DEFAULT_BATCH,
 ) -> list[RunEvaluation]:
     """Evaluate the given runs, or the newest DCG and DRIVE runs when none is given."""
     grid = (grid or EvalGrid()).validate()
