@@ -7,7 +7,7 @@ dict, so the ids of runs made before this class existed are unchanged.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from pipeline.core.devices import DEVICE_PATTERN
@@ -67,3 +67,22 @@ def flat_settings(config: Any) -> dict[str, Any]:
 def without_runtime(params: dict[str, Any]) -> dict[str, Any]:
     """Settings without those that do not change results (for a run's content id)."""
     return {k: v for k, v in params.items() if k not in RUNTIME_FIELDS}
+
+
+def settings_of(cls: type) -> tuple[str, ...]:
+    """The flat setting names of a stage config class: its own fields, then the optimiser's."""
+    return tuple(f.name for f in fields(cls) if f.name != "optim") + OPTIM_FIELDS
+
+
+def check_known(settings: dict[str, Any], known: tuple[str, ...], stage: str) -> None:
+    """A UsageError naming the settings a stage does not have."""
+    unknown = sorted(set(settings) - set(known))
+    if unknown:
+        raise UsageError(f"unknown {stage} settings: {', '.join(unknown)}")
+
+
+def replace_settings(config: Any, settings: dict[str, Any], stage: str) -> Any:
+    """config with some flat settings replaced (optimiser ones included); not validated."""
+    check_known(settings, settings_of(type(config)), stage)
+    own, optim = split_settings(settings)
+    return replace(config, **own, optim=replace(config.optim, **optim))

@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Any
 
 from pipeline.core.errors import UsageError
-from training.optim import OptimConfig, flat_settings, split_settings, without_runtime
+from training.optim import (
+    OptimConfig,
+    check_known,
+    flat_settings,
+    replace_settings,
+    settings_of,
+    without_runtime,
+)
 
 TASKS = {"angle": ("angle",), "distance": ("distance",), "multitask": ("angle", "distance")}
 TELEMETRY = ("previous", "none")
@@ -109,27 +116,19 @@ PRESETS: dict[str, DCGConfig] = {
 }
 
 
-SETTINGS = tuple(f.name for f in fields(DCGConfig) if f.name != "optim") + tuple(
-    f.name for f in fields(OptimConfig)
-)
+SETTINGS = settings_of(DCGConfig)
 
 
 def with_settings(config: DCGConfig, settings: dict[str, Any]) -> DCGConfig:
     """config with some flat settings replaced (optimiser ones included); not validated."""
-    unknown = sorted(set(settings) - set(SETTINGS))
-    if unknown:
-        raise UsageError(f"unknown DCG settings: {', '.join(unknown)}")
-    own, optim = split_settings(settings)
-    return replace(config, **own, optim=replace(config.optim, **optim))
+    return replace_settings(config, settings, "DCG")
 
 
 def preset_config(preset: str = "paper", **overrides: object) -> DCGConfig:
     """A preset with some fields replaced (None leaves the preset's value; d_model 0: none)."""
     if preset not in PRESETS:
         raise UsageError(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
-    unknown = sorted(set(overrides) - set(SETTINGS))
-    if unknown:
-        raise UsageError(f"unknown DCG settings: {', '.join(unknown)}")
+    check_known(overrides, SETTINGS, "DCG")
     chosen = {k: v for k, v in overrides.items() if v is not None}
     if chosen.get("d_model") == 0:
         chosen["d_model"] = None  # 0 asks for no input projection

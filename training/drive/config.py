@@ -6,11 +6,18 @@ Torch-free, so the CLI can show these defaults without loading a model library.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Any
 
 from pipeline.core.errors import UsageError
-from training.optim import OptimConfig, split_settings, without_runtime
+from training.optim import (
+    OptimConfig,
+    check_known,
+    flat_settings,
+    replace_settings,
+    settings_of,
+    without_runtime,
+)
 
 LOSS_NAMES = ("ci", "si", "co", "so")
 # The terms that compare a clean input with a perturbed one (the only ones PGD can move).
@@ -119,8 +126,7 @@ class DriveConfig:
 
     def id_params(self) -> dict:
         """The parameters that define the run's results (flat), for its content id."""
-        own = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "optim"}
-        params = without_runtime({**own, **asdict(self.optim)})
+        params = without_runtime(flat_settings(self))
         params["losses"] = list(self.losses)
         params["pgd_norm"] = self.pgd.ball
         return params
@@ -160,29 +166,21 @@ PRESETS: dict[str, DriveConfig] = {
 }
 
 
-SETTINGS = tuple(f.name for f in fields(DriveConfig) if f.name != "optim") + tuple(
-    f.name for f in fields(OptimConfig)
-)
+SETTINGS = settings_of(DriveConfig)
 
 
 def with_settings(config: DriveConfig, settings: dict[str, Any]) -> DriveConfig:
     """config with some flat settings replaced (optimiser ones included); not validated."""
-    unknown = sorted(set(settings) - set(SETTINGS))
-    if unknown:
-        raise UsageError(f"unknown DRIVE settings: {', '.join(unknown)}")
-    own, optim = split_settings(settings)
-    if "losses" in own:
-        own["losses"] = parse_losses(own["losses"])
-    return replace(config, **own, optim=replace(config.optim, **optim))
+    if "losses" in settings:
+        settings = {**settings, "losses": parse_losses(settings["losses"])}
+    return replace_settings(config, settings, "DRIVE")
 
 
 def drive_config(preset: str = "paper", **overrides: object) -> DriveConfig:
     """A preset with some fields replaced (None leaves the preset's value)."""
     if preset not in PRESETS:
         raise UsageError(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
-    unknown = sorted(set(overrides) - set(SETTINGS))
-    if unknown:
-        raise UsageError(f"unknown DRIVE settings: {', '.join(unknown)}")
+    check_known(overrides, SETTINGS, "DRIVE")
     chosen = {k: v for k, v in overrides.items() if v is not None}
     return with_settings(PRESETS[preset], chosen).validate()
 
