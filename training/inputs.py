@@ -134,6 +134,7 @@ def resolve_inputs(
 
 
 def dataset_path(ws: Workspace, inputs: TrainInputs) -> Path:
+    """The prepared dataset's folder of a run's inputs."""
     return ws.path(fmt.KIND, inputs.dataset)
 
 

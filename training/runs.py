@@ -34,11 +34,13 @@ def run_id(stage: str, inputs: dict[str, str], params: dict) -> str:
 
 
 def write_config(run_dir: Path, config: dict) -> None:
+    """Write a run's config.json atomically."""
     run_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(run_dir / CONFIG_FILE, config)
 
 
 def read_config(run_dir: Path) -> dict:
+    """A run's config.json, or an InputDataError naming the damaged file."""
     path = run_dir / CONFIG_FILE
     if not path.is_file():
         raise NotFoundError(f"{run_dir} has no {CONFIG_FILE}; it is not a training run")

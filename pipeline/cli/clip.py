@@ -167,7 +167,11 @@ def train_command(
         None, help="Alias for the trained CLIP.", rich_help_panel=OUTPUT_PANEL
     ),
 ) -> None:
-    """Contrastive training of an open_clip model; publishes it for --clip clip:ID."""
+    """Contrastive training of an open_clip model; publishes it for --clip clip:ID.
+
+    \f
+    Long only because typer declares each option in the signature; the body builds and calls.
+    """
     result = train_clip(
         workspace_of(ctx),
         dataset=dataset,

@@ -34,15 +34,18 @@ def _state(published) -> str:
 
 
 def say(text: str) -> None:
+    """Print one line as it is (no markup, no highlighting, no wrapping)."""
     out_console.print(text, markup=False, highlight=False, soft_wrap=True)
 
 
 def print_dropped(dropped: list[dict]) -> None:
+    """Print the statements a command dropped, each with its reason."""
     for record in dropped:
         say(f"  dropped: {record['statement']!r}: {record['reason']}")
 
 
 def print_diff(diff: SetDiff) -> None:
+    """Print a set diff: removed, added and changed lines (with the words that changed)."""
     say(f"--- concepts {diff.a} ({diff.size_a} statements)")
     say(f"+++ concepts {diff.b} ({diff.size_b} statements)")
     for change in diff.changes:

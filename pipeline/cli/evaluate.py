@@ -110,7 +110,11 @@ def evaluate_command(
         DEFAULT_BATCH, help="Segments per batch.", rich_help_panel=OUTPUT_PANEL
     ),
 ) -> None:
-    """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet."""
+    """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet.
+
+    \f
+    Long only because typer declares each option in the signature; the body builds and calls.
+    """
     from training.evaluate.stage import evaluate  # torch loads only when a command evaluates
 
     if batch_size < 1:

@@ -130,7 +130,11 @@ def prepare_command(
         None, help="Alias for the dataset.", rich_help_panel=OUTPUT_PANEL
     ),
 ) -> None:
-    """Comma2k19 (hub, zip, folder or synthetic) to a prepared dataset of Parquet shards."""
+    """Comma2k19 (hub, zip, folder or synthetic) to a prepared dataset of Parquet shards.
+
+    \f
+    Long only because typer declares each option in the signature; the body builds and calls.
+    """
     config = PrepareConfig(
         fps=fps,
         segment_steps=segment_steps,

@@ -34,6 +34,7 @@ def resize_frame(bgr: np.ndarray, size: int, mode: str) -> np.ndarray:
 
 
 def encode_jpeg(bgr: np.ndarray, quality: int) -> bytes:
+    """A frame as JPEG bytes at the given quality."""
     ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise SegmentDataError("jpeg_encode_failed", "OpenCV could not encode a frame")

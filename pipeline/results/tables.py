@@ -214,10 +214,12 @@ def condition_name(perturbation: str, level: float, draw: int = 0) -> str:
 
 
 def results_dir(ws: Workspace) -> Path:
+    """The workspace's results folder."""
     return ws.root / RESULTS_DIR
 
 
 def table_path(ws: Workspace, name: str) -> Path:
+    """The Parquet file of one results table."""
     return results_dir(ws) / TABLES[name].file
 
 

@@ -209,6 +209,7 @@ def frame_states(spec: SegmentSpec, sig: RouteSignals, t_frames: np.ndarray) -> 
 
 
 def look_of(spec: SegmentSpec) -> Look:
+    """How a segment's scene attributes look when rendered."""
     return Look(spec.time_of_day, spec.weather, spec.lane_count, spec.ego_lane, spec.road_works)
 
 
