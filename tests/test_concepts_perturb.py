@@ -16,7 +16,7 @@ from pipeline.cli import app
 from pipeline.core.errors import DependencyError, InputDataError, UsageError
 from pipeline.core.workspace import Workspace
 
-ID_RE = re.compile(r"^concepts ([0-9a-f]{16})  rate", re.M)
+ID_RE = re.compile(r"^(?:made|cache hit): concepts ([0-9a-f]{16})  rate", re.M)
 
 
 @pytest.fixture(scope="module", autouse=True)
