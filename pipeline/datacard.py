@@ -11,6 +11,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline import dataset_format as fmt
+from pipeline.comma2k19 import layout
 
 TEMPLATE = Path(__file__).resolve().parents[1] / "data_cards" / "dataset_card.md"
 QUANTILES = (0.01, 0.05, 0.25, 0.5, 0.75, 0.95, 0.99)
@@ -100,9 +101,21 @@ def render_card(dataset_dir: Path, info: dict) -> str:
         "rejected": sum(rejects.values()),
         "reject_summary": ", ".join(f"{k}: {v}" for k, v in sorted(rejects.items())) or "none",
         "data_dir": str(dataset_dir),
+        "lead_reference": lead_reference(),
         **config,
     }
     return Template(TEMPLATE.read_text()).substitute(values)
+
+
+def lead_reference() -> str:
+    """What lead_distance_m measures, from the format constants, for the card and README."""
+    offset = layout.LEAD_DISTANCE_OFFSET_M
+    shift = f"plus {offset:g} m" if offset else "with no offset"
+    return (
+        f"measured from {layout.RADAR_REFERENCE_POINT}, {shift}; openpilot's processed lead "
+        "(`radarState`, which DCG's preprocessing read) may be referenced to another point "
+        "(its vision leads are shifted by RADAR_TO_CAMERA = 1.52 m)"
+    )
 
 
 def config_dict(config: object) -> dict:

@@ -31,8 +31,10 @@ class PrepareConfig:
     size: int = 224
     resize: str = "squash"
     jpeg_quality: int = 95
+    grid_start: str = "covered"
     lead_lateral_m: float = 1.5
     lead_max_age_s: float = 0.1
+    lead_max_distance_m: float = 250.0
     can_max_gap_s: float = 0.5
     max_frame_mismatch: int = 20
     max_frame_offset_s: float = 0.05
@@ -61,11 +63,20 @@ class PrepareConfig:
             bad.append(f"--resize must be one of {', '.join(RESIZE_MODES)}, got {self.resize!r}")
         if not 1 <= self.jpeg_quality <= 100:
             bad.append(f"--jpeg-quality must be in [1, 100], got {self.jpeg_quality}")
-        positive = (self.lead_lateral_m, self.lead_max_age_s, self.can_max_gap_s)
-        if min(positive) <= 0 or self.max_frame_offset_s <= 0:
+        if self.grid_start not in align.GRID_STARTS:
+            choices = " or ".join(align.GRID_STARTS)
+            bad.append(f"--grid-start must be {choices}, got {self.grid_start!r}")
+        positive = (
+            self.lead_lateral_m,
+            self.lead_max_age_s,
+            self.lead_max_distance_m,
+            self.can_max_gap_s,
+            self.max_frame_offset_s,
+        )
+        if min(positive) <= 0:
             bad.append(
-                "--lead-lateral-m, --lead-max-age-s, --can-max-gap-s and --max-frame-offset-s "
-                "must be > 0"
+                "--lead-lateral-m, --lead-max-age-s, --lead-max-distance-m, --can-max-gap-s "
+                "and --max-frame-offset-s must be > 0"
             )
         shares = (self.max_zero_speed_share, self.max_no_lead_share, self.max_uncovered_share)
         if not all(0 <= s <= 1 for s in shares):
@@ -123,8 +134,50 @@ def _scene_column(scene: dict | None, source_index: np.ndarray) -> pa.Array:
         raise SegmentDataError("invalid_scene", f"{layout.SCENE_FILE}: {exc}") from None
 
 
+@dataclass(frozen=True)
+class SegmentArrays:
+    """One segment's checked arrays: frame times, the two CAN signals and the radar log."""
+
+    frame_times: np.ndarray
+    speed: tuple[np.ndarray, np.ndarray]
+    steering: tuple[np.ndarray, np.ndarray]
+    radar: align.RadarLog
+
+    def log_starts(self) -> list[float]:
+        """When the steering, speed and (if it has rows) radar logs began."""
+        starts = [float(self.steering[0][0]), float(self.speed[0][0])]
+        return starts if self.radar.start is None else [*starts, self.radar.start]
+
+
+def _load_arrays(files) -> SegmentArrays:
+    frame_times = align.check_clock(layout.FRAME_TIMES, files.load_array(layout.FRAME_TIMES))
+    speed = align.check_signal(
+        "processed_log/CAN/speed",
+        files.load_array(layout.SPEED_T),
+        files.load_array(layout.SPEED_VALUE),
+    )
+    steering = align.check_signal(
+        "processed_log/CAN/steering_angle",
+        files.load_array(layout.STEERING_T),
+        files.load_array(layout.STEERING_VALUE),
+    )
+    radar = align.check_radar(
+        files.load_array(layout.RADAR_T), files.load_array(layout.RADAR_VALUE)
+    )
+    return SegmentArrays(frame_times, speed, steering, radar)
+
+
 def _filter_reason(config: PrepareConfig, steps: int, summary: dict) -> tuple[str, str]:
     if steps < config.min_steps:
+        if (
+            summary["decoded_frames"] < summary["frame_times"]
+            and summary["steps_if_full_video"] >= config.min_steps
+        ):
+            return "video_shorter_than_frame_times", (
+                f"{summary['decoded_frames']} decoded frames for {summary['frame_times']} frame "
+                f"times leave {steps} steps < --min-steps {config.min_steps} (missing frames "
+                "are assumed to be at the end)"
+            )
         return "too_few_steps", f"{steps} steps < --min-steps {config.min_steps}"
     checks = (  # coverage first: missing CAN data would read as standing still
         ("can_coverage", "uncovered_share", config.max_uncovered_share),
@@ -137,42 +190,30 @@ def _filter_reason(config: PrepareConfig, steps: int, summary: dict) -> tuple[st
     return "", ""
 
 
-def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> SegmentOutcome:
-    with open_segment(ref) as files:
-        frame_times = align.check_clock(layout.FRAME_TIMES, files.load_array(layout.FRAME_TIMES))
-        speed_t, speed = align.check_signal(
-            "processed_log/CAN/speed",
-            files.load_array(layout.SPEED_T),
-            files.load_array(layout.SPEED_VALUE),
-        )
-        steer_t, steer = align.check_signal(
-            "processed_log/CAN/steering_angle",
-            files.load_array(layout.STEERING_T),
-            files.load_array(layout.STEERING_VALUE),
-        )
-        radar_t = files.load_array(layout.RADAR_T)
-        radar_value = files.load_array(layout.RADAR_VALUE)
-        scene = files.load_scene()
-        index, _ = align.frame_grid(frame_times, config.fps, config.segment_steps)
-        with files.open_video() as video:
-            decoded = decode_selected(
-                video,
-                set(index.tolist()),
-                size=config.size,
-                mode=config.resize,
-                quality=config.jpeg_quality,
-                threads=threads,
-            )
-    if decoded.decoded < len(frame_times) - config.max_frame_mismatch:
+def _kept_frames(
+    arrays: SegmentArrays, decoded: int, start: int, config: PrepareConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The grid's source frame indices and times over the frames both video and times hold.
+
+    Missing frames are assumed to be at the end of the video; more than --max-frame-mismatch
+    of them, or a kept frame off its grid step by over --max-frame-offset-s, is a rejection.
+    """
+    frame_times = arrays.frame_times
+    if decoded < len(frame_times) - config.max_frame_mismatch:
         raise SegmentDataError(
             "video_shorter_than_frame_times",
-            f"{decoded.decoded} decoded frames for {len(frame_times)} frame times "
-            f"(more than --max-frame-mismatch {config.max_frame_mismatch}): truncated video?",
+            f"{decoded} decoded frames for {len(frame_times)} frame times "
+            f"(more than --max-frame-mismatch {config.max_frame_mismatch}): truncated video? "
+            "(missing frames are assumed to be at the end)",
         )
-    usable = min(decoded.decoded, len(frame_times))
-    index, grid = align.frame_grid(frame_times[:usable], config.fps, config.segment_steps)
-    t = frame_times[index]
-    offset = np.abs(t - grid)
+    usable = min(decoded, len(frame_times))
+    if start >= usable:
+        raise SegmentDataError(
+            "video_shorter_than_frame_times",
+            f"{decoded} decoded frames end before the logs begin (frame {start})",
+        )
+    index, grid = align.frame_grid(frame_times[:usable], config.fps, config.segment_steps, start)
+    offset = np.abs(frame_times[index] - grid)
     if len(offset) and offset.max() > config.max_frame_offset_s:
         step = int(np.argmax(offset))
         raise SegmentDataError(
@@ -180,15 +221,41 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
             f"no frame within --max-frame-offset-s {config.max_frame_offset_s:g} of step {step} "
             f"(nearest is {offset[step]:.3f} s away): dropped frames",
         )
-    steering, steer_ok = align.interpolate_signal(steer_t, steer, t, config.can_max_gap_s)
-    speed_mps, speed_ok = align.interpolate_signal(speed_t, speed, t, config.can_max_gap_s)
-    lead = align.select_lead(radar_t, radar_value, t, config.lead_lateral_m, config.lead_max_age_s)
+    return index, frame_times[index]
+
+
+def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> SegmentOutcome:
+    with open_segment(ref) as files:
+        arrays = _load_arrays(files)
+        scene = files.load_scene()
+        start = align.grid_start_frame(arrays.frame_times, arrays.log_starts(), config.grid_start)
+        full, _ = align.frame_grid(arrays.frame_times, config.fps, config.segment_steps, start)
+        with files.open_video() as video:
+            decoded = decode_selected(
+                video,
+                set(full.tolist()),
+                size=config.size,
+                mode=config.resize,
+                quality=config.jpeg_quality,
+                threads=threads,
+            )
+    index, t = _kept_frames(arrays, decoded.decoded, start, config)
+    steering, steer_ok = align.interpolate_signal(*arrays.steering, t, config.can_max_gap_s)
+    speed_mps, speed_ok = align.interpolate_signal(*arrays.speed, t, config.can_max_gap_s)
+    lead = align.select_lead(
+        arrays.radar,
+        t,
+        lateral_m=config.lead_lateral_m,
+        max_age_s=config.lead_max_age_s,
+        max_distance_m=config.lead_max_distance_m,
+    )
     covered = steer_ok & speed_ok
     steps = len(index)
     summary = {
         "steps": steps,
+        "steps_if_full_video": len(full),
         "decoded_frames": decoded.decoded,
-        "frame_times": len(frame_times),
+        "frame_times": len(arrays.frame_times),
         "zero_speed_share": float(np.mean(speed_mps[speed_ok] < config.zero_speed_mps))
         if speed_ok.any()
         else 1.0,
@@ -198,12 +265,7 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
     reason, detail = _filter_reason(config, steps, summary)
     if reason:
         return SegmentOutcome(ref, reason=reason, detail=detail, summary=summary)
-    rows = {
-        "segment_id": [ref.segment_id] * steps,
-        "route_id": [ref.route_id] * steps,
-        "chunk": [ref.chunk] * steps,
-        "frame_index": np.arange(steps, dtype=np.int32),
-        "source_frame_index": index.astype(np.int32),
+    columns = {
         "t_boot": t,
         "image": [decoded.jpegs[i] for i in index.tolist()],
         "steering_angle_deg": steering.astype(np.float32),
@@ -211,14 +273,27 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
         "lead_distance_m": lead.distance_m.astype(np.float32),
         "lead_rel_speed_mps": lead.rel_speed_mps.astype(np.float32),
         "can_covered": covered,
-        "split": [""] * steps,
         "scene": _scene_column(scene, index),
+    }
+    return SegmentOutcome(ref, rows=_rows_table(ref, index, columns), summary=summary)
+
+
+def _rows_table(ref: SegmentRef, index: np.ndarray, columns: dict) -> pa.Table:
+    """The frame rows of a kept segment: its ids, step numbers and the per-step columns."""
+    steps = len(index)
+    rows = {
+        "segment_id": [ref.segment_id] * steps,
+        "route_id": [ref.route_id] * steps,
+        "chunk": [ref.chunk] * steps,
+        "frame_index": np.arange(steps, dtype=np.int32),
+        "source_frame_index": index.astype(np.int32),
+        "split": [""] * steps,
+        **columns,
     }
     arrays = [
         pa.array(rows[f.name], type=f.type, from_pandas=True) for f in dataset_format.FRAME_SCHEMA
     ]
-    table = pa.Table.from_arrays(arrays, schema=dataset_format.FRAME_SCHEMA)
-    return SegmentOutcome(ref, rows=table, summary=summary)
+    return pa.Table.from_arrays(arrays, schema=dataset_format.FRAME_SCHEMA)
 
 
 def process_segment(ref: SegmentRef, config: PrepareConfig, threads: int = 1) -> SegmentOutcome:

@@ -39,7 +39,7 @@ from pipeline.workspace import Workspace, artifact_id
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: some segments' CAN and radar logs start after the first frame
 CHUNK_DIR = "Chunk_1"
 PARTIAL_DIR = ".partial"
 # Upper bounds that keep a typo from planning a run of days: Comma2k19 has about 2,000
@@ -76,6 +76,10 @@ TRAFFIC_P = (0.4, 0.35, 0.25)
 LANE_COUNT_P = (0.15, 0.35, 0.3, 0.2)
 ROAD_WORKS_P = 0.2
 FRAME_TIMES_DELTA_P = 0.3
+# Real CAN and radar logs start 30-45 ms after the first video frame; this share of segments
+# does the same, the rest start their logs a little before the video.
+LATE_LOGS_P = 0.4
+LATE_LOGS_S = (0.030, 0.045)
 CAR_COLOURS = ((40, 40, 170), (160, 160, 160), (150, 80, 30), (30, 30, 30), (210, 210, 215))
 TRUCK = {"width_m": 2.5, "height_m": 3.2}
 
@@ -96,6 +100,7 @@ class SegmentSpec:
     lane_count: int = 2
     ego_lane: int = 0
     road_works: bool = False
+    log_delay_s: float = 0.0  # > 0: CAN and radar logs start this long after the first frame
 
     def route_time(self, t_boot: np.ndarray) -> np.ndarray:
         """Boot-clock times to the route's signal time."""
@@ -256,11 +261,23 @@ def _clock(rng: np.random.Generator, start: float, end: float, hz: float, jitter
     return t[: int(np.searchsorted(t, end)) + 1]
 
 
-def _can_clock(rng: np.random.Generator, first: float, last: float) -> np.ndarray:
-    """A CAN signal's own clock, starting a little before the video and ending after it."""
-    return _clock(
-        rng, first - rng.uniform(0.1, 0.6), last + rng.uniform(0.1, 0.6), CAN_HZ, CAN_JITTER_S
-    )
+def _log_clock(
+    rng: np.random.Generator,
+    span: tuple[float, float],
+    lead_s: tuple[float, float],
+    delay_s: float,
+    hz_jitter: tuple[float, float],
+) -> np.ndarray:
+    """A log's own clock around the video span (first, last frame time).
+
+    It starts lead_s (drawn) before the first frame, or delay_s after it when delay_s > 0, and
+    ends lead_s after the last frame; both draws are made either way, so a segment's other
+    arrays do not depend on the delay.
+    """
+    first, last = span
+    before, after = rng.uniform(*lead_s), rng.uniform(*lead_s)
+    start = first + delay_s if delay_s > 0 else first - before
+    return _clock(rng, start, last + after, *hz_jitter)
 
 
 def _frame_clock(rng: np.random.Generator, spec: SegmentSpec) -> np.ndarray:
@@ -396,20 +413,21 @@ def save_array(path: Path, array: np.ndarray) -> None:
         np.save(fh, array)
 
 
-def render_segment(out_dir: Path, spec: SegmentSpec) -> None:
-    """Write one Comma2k19 segment folder (video, frame times, CAN, radar, scene.json)."""
+def segment_arrays(spec: SegmentSpec) -> tuple[dict[str, np.ndarray], RouteSignals, np.ndarray]:
+    """A segment's arrays by layout name, its route's signals and its video frame times."""
     rng = np.random.default_rng([spec.seed, 10])
     sig = RouteSignals(spec.route_seed, spec.route_time_s + spec.frames * FRAME_DT + 10.0)
     times = _frame_clock(rng, spec)
-    t_frames = times[: spec.frames]
-    first, last = float(times[0]), float(times[-1])
-    speed_t, steering_t = (_can_clock(rng, first, last) for _ in range(2))
+    span = (float(times[0]), float(times[-1]))
+    can = (CAN_HZ, CAN_JITTER_S)
+    speed_t, steering_t = (
+        _log_clock(rng, span, (0.1, 0.6), spec.log_delay_s, can) for _ in range(2)
+    )
     speed = sig.speed_mps(spec.route_time(speed_t)) + rng.normal(0.0, SPEED_NOISE, len(speed_t))
     steering = sig.steering_deg(spec.route_time(steering_t))
     steering = np.round(steering + rng.normal(0.0, STEERING_NOISE, len(steering_t)), 1)
-    radar_t = _clock(
-        rng, first - rng.uniform(0.05, 0.3), last + rng.uniform(0.05, 0.3), RADAR_HZ, RADAR_JITTER_S
-    )
+    radar_clock = (RADAR_HZ, RADAR_JITTER_S)
+    radar_t = _log_clock(rng, span, (0.05, 0.3), spec.log_delay_s, radar_clock)
     arrays = {
         layout.FRAME_TIMES: times[: spec.frames + spec.frame_times_delta],
         layout.SPEED_T: speed_t,
@@ -418,9 +436,16 @@ def render_segment(out_dir: Path, spec: SegmentSpec) -> None:
         layout.STEERING_VALUE: steering,
     }
     arrays[layout.RADAR_T], arrays[layout.RADAR_VALUE] = radar_arrays(spec, sig, radar_t)
+    arrays = {k: np.ascontiguousarray(v, np.float64) for k, v in arrays.items()}
+    return arrays, sig, times[: spec.frames]
+
+
+def render_segment(out_dir: Path, spec: SegmentSpec) -> None:
+    """Write one Comma2k19 segment folder (video, frame times, CAN, radar, scene.json)."""
+    arrays, sig, t_frames = segment_arrays(spec)
     out_dir.mkdir(parents=True, exist_ok=True)
     for name, array in arrays.items():
-        save_array(out_dir / name, np.ascontiguousarray(array, np.float64))
+        save_array(out_dir / name, array)
     (out_dir / layout.SCENE_FILE).write_text(json.dumps(scene_record(spec, sig, t_frames)))
     renderer = Renderer(look_of(spec))
     states = frame_states(spec, sig, t_frames)
@@ -436,6 +461,16 @@ def _route_sizes(rng: np.random.Generator, segments: int) -> list[int]:
 
 def _choice(rng: np.random.Generator, field: str, p: tuple[float, ...]) -> str:
     return str(rng.choice(layout.SCENE_VALUES[field], p=p))
+
+
+def log_delay_of(segment_seed: int) -> float:
+    """How long after the first frame a segment's logs start (0: before it), from its seed.
+
+    Drawn from its own generator so the rest of the plan (route ids, seeds) stays as it was.
+    """
+    rng = np.random.default_rng([segment_seed, 11])
+    late, delay = rng.random() < LATE_LOGS_P, rng.uniform(*LATE_LOGS_S)
+    return float(delay) if late else 0.0
 
 
 def plan_segments(segments: int, seed: int, seconds: float) -> list[PlannedSegment]:
@@ -456,8 +491,9 @@ def plan_segments(segments: int, seed: int, seconds: float) -> list[PlannedSegme
         for number in range(size):
             lanes = int(rng.choice(np.arange(1, 5), p=LANE_COUNT_P))
             delta = int(rng.choice((-2, -1, 1, 2))) if rng.random() < FRAME_TIMES_DELTA_P else 0
+            segment_seed = int(rng.integers(2**32))
             spec = SegmentSpec(
-                seed=int(rng.integers(2**32)),
+                seed=segment_seed,
                 route_seed=route_seed,
                 route_time_s=number * seconds,
                 boot_start_s=boot_origin + number * seconds,
@@ -469,6 +505,7 @@ def plan_segments(segments: int, seed: int, seconds: float) -> list[PlannedSegme
                 lane_count=lanes,
                 ego_lane=int(rng.integers(lanes)),
                 road_works=bool(rng.random() < ROAD_WORKS_P),
+                log_delay_s=log_delay_of(segment_seed),
             )
             planned.append(PlannedSegment(route_id, number, spec))
     return _shorten_some(rng, planned, frames)

@@ -43,9 +43,18 @@ def prepare_command(
     size: int = typer.Option(DEFAULTS.size, help="Output frame side in pixels."),
     resize: str = typer.Option(DEFAULTS.resize, help="squash (DCG) | center-crop."),
     jpeg_quality: int = typer.Option(DEFAULTS.jpeg_quality, help="JPEG quality 1-100."),
+    grid_start: str = typer.Option(
+        DEFAULTS.grid_start,
+        help="covered: the grid starts at the first frame after every log began | first-frame.",
+    ),
     lead_lateral_m: float = typer.Option(DEFAULTS.lead_lateral_m, help="Lead lane half-width."),
     lead_max_age_s: float = typer.Option(DEFAULTS.lead_max_age_s, help="Max radar track age."),
-    can_max_gap_s: float = typer.Option(DEFAULTS.can_max_gap_s, help="Max CAN sample gap."),
+    lead_max_distance_m: float = typer.Option(
+        DEFAULTS.lead_max_distance_m, help="Radar tracks farther than this are no lead."
+    ),
+    can_max_gap_s: float = typer.Option(
+        DEFAULTS.can_max_gap_s, help="Max CAN sample gap, and how long the last sample is held."
+    ),
     max_frame_offset_s: float = typer.Option(
         DEFAULTS.max_frame_offset_s, help="Reject segments whose kept frame is this far off grid."
     ),
@@ -68,8 +77,10 @@ def prepare_command(
         size=size,
         resize=resize,
         jpeg_quality=jpeg_quality,
+        grid_start=grid_start,
         lead_lateral_m=lead_lateral_m,
         lead_max_age_s=lead_max_age_s,
+        lead_max_distance_m=lead_max_distance_m,
         can_max_gap_s=can_max_gap_s,
         max_frame_offset_s=max_frame_offset_s,
         max_zero_speed_share=max_zero_speed_share,

@@ -56,12 +56,25 @@ class SegmentDataError(InputDataError):
         self.detail = detail
 
 
-def _chunk_of(parts: tuple[str, ...]) -> int:
+def _chunk_of(parts: tuple[str, ...], default: int) -> int:
+    """The number of the nearest `Chunk_N` folder above a segment, else default."""
     for part in reversed(parts):
         match = layout.CHUNK_DIR_RE.match(part)
         if match:
             return int(match.group(1))
-    return 0
+    return default
+
+
+def zip_chunk(path: Path) -> int:
+    """The chunk number in a zip's file name (`Chunk_7.zip` is 7), 0 when it has none."""
+    match = layout.CHUNK_ZIP_NAME_RE.match(path.name)
+    return int(match.group(1)) if match else 0
+
+
+def route_id_of(folder: str) -> str:
+    """The route id of a route folder; `<dongle>_<time>` (comma's NTFS unzip) reads as `|`."""
+    match = layout.MSFT_ROUTE_RE.match(folder)
+    return layout.ROUTE_SEPARATOR.join(match.groups()) if match else folder
 
 
 def _segment_parts(parts: tuple[str, ...]) -> tuple[str, ...] | None:
@@ -72,9 +85,9 @@ def _segment_parts(parts: tuple[str, ...]) -> tuple[str, ...] | None:
     return None
 
 
-def _ref(parts: tuple[str, ...], container: str, prefix: str) -> SegmentRef:
-    route, segment = parts[-2], parts[-1]
-    return SegmentRef(f"{route}/{segment}", route, _chunk_of(parts), container, prefix)
+def _ref(parts: tuple[str, ...], container: str, prefix: str, chunk: int = 0) -> SegmentRef:
+    route, segment = route_id_of(parts[-2]), parts[-1]
+    return SegmentRef(f"{route}/{segment}", route, _chunk_of(parts, chunk), container, prefix)
 
 
 def discover_dir(root: Path) -> list[SegmentRef]:
@@ -131,7 +144,10 @@ def is_unsafe_member(name: str) -> bool:
 
 
 def discover_zip(path: Path) -> tuple[list[SegmentRef], list[Rejection]]:
-    """Segments inside a Chunk zip, plus rejections: unsafe member names, repeated segments."""
+    """Segments inside a Chunk zip, plus rejections: unsafe member names, repeated segments.
+
+    A zip without an inner `Chunk_N/` folder takes its chunk number from its own file name.
+    """
     try:
         with zipfile.ZipFile(path) as archive:
             names = archive.namelist()
@@ -148,7 +164,7 @@ def discover_zip(path: Path) -> tuple[list[SegmentRef], list[Rejection]]:
         parts = _segment_parts(member_path(name).parts)
         if parts and parts[-1].isdigit():
             prefix = "/".join(parts) + "/"
-            found.setdefault(prefix, _ref(parts, str(path), prefix))
+            found.setdefault(prefix, _ref(parts, str(path), prefix, zip_chunk(path)))
     if not found:
         raise InputDataError(f"{path} holds no Comma2k19 segments")
     refs, duplicates = _one_per_segment(found)
