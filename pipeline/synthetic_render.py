@@ -338,12 +338,17 @@ class Renderer:
 
 
 def encode_video(path: Path, frames: Iterable[np.ndarray]) -> int:
-    """Encode BGR frames as a bare HEVC stream (20 fps, yuv420p); returns the frame count."""
+    """Encode BGR frames as a bare HEVC stream (20 fps, yuv420p); returns the frame count.
+
+    The stream takes the first frame's size (the renderer's 1164x874; tests write small ones).
+    """
     count = 0
     with av.open(str(path), "w", format="hevc") as container:
         stream = container.add_stream("libx265", rate=int(layout.VIDEO_FPS), options=X265_OPTIONS)
-        stream.width, stream.height, stream.pix_fmt = WIDTH, HEIGHT, "yuv420p"
+        stream.pix_fmt = "yuv420p"
         for bgr in frames:
+            if count == 0:
+                stream.height, stream.width = bgr.shape[:2]
             frame = av.VideoFrame.from_ndarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_I420), "yuv420p")
             frame.pts = count
             container.mux(stream.encode(frame))

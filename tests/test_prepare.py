@@ -61,10 +61,15 @@ def test_rows_follow_the_signals_on_the_boot_clock(prepared):
             speed_t = files.load_array(layout.SPEED_T)
             speed = files.load_array(layout.SPEED_VALUE)[:, 0]
             truth = files.load_scene()["per_frame"]["lead_distance_m"]
+            radar_start = files.load_array(layout.RADAR_T)[0]
         seg = [r for r in rows if r["segment_id"] == sid]
         assert [r["frame_index"] for r in seg] == list(range(len(seg)))
+        log_start = max(steer_t[0], speed_t[0], radar_start)
+        first = int(np.searchsorted(frame_times, log_start))  # --grid-start covered
+        assert seg[0]["source_frame_index"] == first
         for r in seg:
-            grid_t = frame_times[0] + r["frame_index"] / SMALL.fps
+            grid_t = frame_times[first] + r["frame_index"] / SMALL.fps
+            assert r["steering_angle_deg"] is not None and r["speed_mps"] is not None
             assert r["t_boot"] == frame_times[r["source_frame_index"]]
             assert abs(r["t_boot"] - grid_t) <= 0.5 / layout.VIDEO_FPS + 0.01
             assert r["steering_angle_deg"] == pytest.approx(
@@ -311,7 +316,7 @@ def test_bad_segments_are_rejected_with_their_reason(raw_tree, tmp_path):
         "missing_array": lambda d: factories.delete_array(d, layout.SPEED_VALUE),
         "missing_video": lambda d: (d / layout.VIDEO).unlink(),
         "nan_in_array": lambda d: factories.fill_nan(d, "steering_angle", 0.2),
-        "empty_array": lambda d: factories.make_empty(d, "radar"),
+        "empty_array": lambda d: factories.make_empty(d, "speed"),
         "video_shorter_than_frame_times": lambda d: factories.truncate_video(d, 0.4),
         "corrupt_video": lambda d: factories.corrupt_video(d),
         "can_coverage": lambda d: factories.cut_coverage_gap(d, 1.0, 2.5),

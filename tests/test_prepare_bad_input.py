@@ -251,7 +251,7 @@ def test_odd_dtypes_and_scene_files_are_rejections(raw_tree, tmp_path):
         ),
         "invalid_scene_series": lambda d: _scene(d, lambda s: {**s, "per_frame": {"curve": 1}}),
         "unreadable_scene": lambda d: (d / layout.SCENE_FILE).write_text("{not json"),
-        "can_coverage": _shift_can_clock,
+        "logs_start_after_video": _shift_can_clock,
     }
     root = tmp_path / "bad"
     expected = {}

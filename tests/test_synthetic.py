@@ -89,24 +89,44 @@ def test_arrays_are_plain_npy_files_without_extension(tree):
 
 
 def test_clocks_are_monotonic_jittered_and_shared(tree):
-    root, _ = tree
+    root, plan = tree
+    late = 0
     for ref in discover_dir(root):
         with open_segment(ref) as files:
             a = _arrays(files)
+        delay = plan[ref.segment_id].spec.log_delay_s
         frames = a[layout.FRAME_TIMES]
         steps = np.diff(frames)
         assert np.all(steps > 0.04) and np.all(steps < 0.06)
         assert steps.std() > 0.0005  # jitter, not a perfect grid
+        radar_t = np.unique(a[layout.RADAR_T])
+        for t in (a[layout.SPEED_T], a[layout.STEERING_T], radar_t):
+            if delay:  # as in real logs: 30-45 ms after the first frame
+                assert t[0] == pytest.approx(frames[0] + delay, abs=1e-9)
+            else:
+                assert frames[0] - 1.0 < t[0] < frames[0]
+            assert frames[-1] < t[-1] < frames[-1] + 1.0
+        late += bool(delay)
         for t_name in (layout.SPEED_T, layout.STEERING_T):
             t = a[t_name]
             assert np.all(np.diff(t) > 0)
-            assert t[0] < frames[0] < frames[-1] < t[-1] < frames[-1] + 1.0
-            assert t[0] > frames[0] - 1.0
             assert 75 < 1.0 / np.median(np.diff(t)) < 90
-        radar_t = np.unique(a[layout.RADAR_T])
         assert np.all(np.diff(a[layout.RADAR_T]) >= 0)
-        assert radar_t[0] < frames[0] + 0.1 and radar_t[-1] > frames[-1] - 0.1
         assert 18 < 1.0 / np.median(np.diff(radar_t)) < 22
+    assert 0 < late < len(plan)  # the fixture tree has both kinds
+
+
+def test_some_segments_start_their_logs_after_the_first_frame():
+    plan = synthetic.plan_segments(64, 3, 60.0)
+    delays = np.array([p.spec.log_delay_s for p in plan])
+    late = delays[delays > 0]
+    assert 0.2 < len(late) / len(plan) < 0.6
+    assert np.all((late >= 0.030) & (late <= 0.045))
+    spec = dataclasses.replace(plan[0].spec, frames=40, log_delay_s=0.0)
+    early, _, _ = synthetic.segment_arrays(spec)
+    delayed, _, _ = synthetic.segment_arrays(dataclasses.replace(spec, log_delay_s=0.04))
+    assert np.array_equal(early[layout.FRAME_TIMES], delayed[layout.FRAME_TIMES])
+    assert delayed[layout.SPEED_T][0] > early[layout.FRAME_TIMES][0] > early[layout.SPEED_T][0]
 
 
 def test_consecutive_segments_continue_the_route_clock(tree):
