@@ -233,6 +233,8 @@ def prepare_with_options(workspace: Path, *args: str):
         (["--num-shards", "2", "--shard-index", "2"], "--shard-index"),
         (["--min-steps", "500"], "--min-steps"),
         (["--source", "ftp"], "--source"),
+        (["--grid-start", "last-frame"], "--grid-start must be covered or first-frame"),
+        (["--lead-max-distance-m", "0"], "--lead-max-distance-m"),
     ],
 )
 def test_bad_options_are_one_line_usage_errors(tmp_path, args, message):

@@ -177,6 +177,7 @@ FLOAT_OPTIONS = [
     "--fps",
     "--lead-lateral-m",
     "--lead-max-age-s",
+    "--lead-max-distance-m",
     "--can-max-gap-s",
     "--max-frame-offset-s",
     "--max-zero-speed-share",
