@@ -323,7 +323,8 @@ def radar_arrays(spec: SegmentSpec, sig: RouteSignals, t: np.ndarray) -> tuple:
         new = visible[1:] & ~visible[:-1]
         keep = visible[1:]
         block = np.full((int(keep.sum()), layout.RADAR_COLUMNS), np.nan)
-        block[:, layout.RADAR_FORWARD] = forward[1:][keep]
+        # Radar convention: lead_distance_m = RADAR_FORWARD + LEAD_DISTANCE_OFFSET_M.
+        block[:, layout.RADAR_FORWARD] = forward[1:][keep] - layout.LEAD_DISTANCE_OFFSET_M
         block[:, layout.RADAR_LATERAL] = lateral[1:][keep]
         block[:, layout.RADAR_REL_SPEED] = rate[1:][keep]
         block[:, layout.RADAR_ADDRESS] = address[1:][keep]
