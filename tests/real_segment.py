@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.comma2k19 import layout
-from pipeline.synthetic import save_array
-from pipeline.synthetic_render import encode_video
+from pipeline.synthetic.generate import save_array
+from pipeline.synthetic.render import encode_video
 
 EXAMPLE_ROUTE = "b0c9d2329ad1606b|2018-08-02--08-34-47"
 EXAMPLE_SEGMENT = "40"

@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from pipeline.align import (
+from pipeline.comma2k19 import layout
+from pipeline.comma2k19.segment import SegmentDataError
+from pipeline.prepare.align import (
     RadarLog,
     check_radar,
     check_signal,
@@ -12,8 +14,6 @@ from pipeline.align import (
     interpolate_signal,
     select_lead,
 )
-from pipeline.comma2k19 import layout
-from pipeline.comma2k19.segment import SegmentDataError
 
 LEAD = {"lateral_m": 1.5, "max_age_s": 0.1, "max_distance_m": 250.0}
 

@@ -16,15 +16,15 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline import dataset_format as fmt
-from pipeline import synthetic
 from pipeline.comma2k19 import layout
 from pipeline.comma2k19.segment import discover_dir, discover_zip
-from pipeline.errors import InputDataError
-from pipeline.prepare import prepare
-from pipeline.prepare_segment import PrepareConfig
-from pipeline.sources import SourceSpec
-from pipeline.workspace import Workspace
+from pipeline.core.errors import InputDataError
+from pipeline.core.workspace import Workspace
+from pipeline.prepare import format as fmt
+from pipeline.prepare.segment import PrepareConfig
+from pipeline.prepare.sources import SourceSpec
+from pipeline.prepare.stage import prepare
+from pipeline.synthetic import generate as synthetic
 from tests.real_segment import (
     EXAMPLE_ROUTE,
     EXAMPLE_SEGMENT,
