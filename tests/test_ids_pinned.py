@@ -2,6 +2,9 @@
 
 The hex strings below were computed on the flat layout (commit 38a692f) with the same calls;
 they are the one legitimate hard-coded result in the suite, since they prove ids did not drift.
+The prepare and embed ids were re-pinned on purpose by issue 16 (synthetic raw SCHEMA_VERSION 2,
+whose segments sometimes start their logs after the first frame, and the new prepare parameters
+grid_start and lead_max_distance_m); the others are still the flat layout's.
 """
 
 from __future__ import annotations
@@ -31,9 +34,9 @@ def test_prepare_and_embed_ids_are_unchanged(tmp_path: Path) -> None:
     ws = Workspace(tmp_path)
     source = SourceSpec(kind="synthetic", segments=2, seconds=4.0, seed=3)
     prepared = prepare(ws, source=source, config=SMALL)
-    assert prepared.dataset_id == "fd7994c65bab023a"
+    assert prepared.dataset_id == "165ef3a83646c21b"
     embedded = embed(ws, dataset=prepared.dataset_id, clip="tiny", concepts=[], noise=(0.1,))
-    assert embedded.image_id == "dfd15d50321a6016"
+    assert embedded.image_id == "80ead8dbc776ba6b"
 
 
 def test_factory_and_toy_ids_are_unchanged(tmp_path: Path) -> None:
