@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow as pa
 
 from pipeline.comma2k19 import layout
-from pipeline.comma2k19.segment import SegmentDataError, SegmentRef, open_segment
+from pipeline.comma2k19.segment import SegmentDataError, SegmentFiles, SegmentRef, open_segment
 from pipeline.prepare import align
 from pipeline.prepare import format as dataset_format
 from pipeline.prepare.video import RESIZE_MODES, decode_selected
@@ -150,7 +150,8 @@ class SegmentArrays:
         return starts if self.radar.start is None else [*starts, self.radar.start]
 
 
-def _load_arrays(files) -> SegmentArrays:
+def _load_arrays(files: SegmentFiles) -> SegmentArrays:
+    """The segment's arrays, checked; anything unusable is a SegmentDataError with its reason."""
     frame_times = align.check_clock(layout.FRAME_TIMES, files.load_array(layout.FRAME_TIMES))
     speed = align.check_signal(
         "processed_log/CAN/speed",
@@ -169,6 +170,7 @@ def _load_arrays(files) -> SegmentArrays:
 
 
 def _filter_reason(config: PrepareConfig, steps: int, summary: dict) -> tuple[str, str]:
+    """Why a readable segment is left out ("" to keep it); a short video names itself."""
     if steps < config.min_steps:
         if (
             summary["decoded_frames"] < summary["frame_times"]
