@@ -24,7 +24,8 @@ from pipeline.prepare import format as fmt
 from pipeline.prepare.segment import PrepareConfig
 from pipeline.prepare.sources import SourceSpec
 from pipeline.prepare.stage import prepare
-from pipeline.synthetic import generate as synthetic
+from pipeline.synthetic.plan import SegmentSpec
+from pipeline.synthetic.segment import save_array, segment_arrays
 from tests.real_segment import (
     EXAMPLE_ROUTE,
     EXAMPLE_SEGMENT,
@@ -109,14 +110,14 @@ def test_without_the_distance_cap_empty_far_tracks_read_as_a_lead(example, tmp_p
 
 
 def test_a_synthetic_segment_whose_can_starts_40_ms_late_gives_240_finite_steps(tmp_path):
-    spec = synthetic.SegmentSpec(
+    spec = SegmentSpec(
         seed=5, route_seed=9, route_time_s=0.0, boot_start_s=812.0, frames=1200, log_delay_s=0.04
     )
-    arrays, _, _ = synthetic.segment_arrays(spec)
+    arrays, _, _ = segment_arrays(spec)
     assert arrays[layout.SPEED_T][0] - arrays[layout.FRAME_TIMES][0] == pytest.approx(0.04)
     folder = write_real_segment(_segment_dir(tmp_path / "tree"))  # its small video
     for name, array in arrays.items():
-        synthetic.save_array(folder / name, array)
+        save_array(folder / name, array)
     rows = _rows(_prepare(tmp_path, tmp_path / "tree", ANY_LEAD))
     assert len(rows) == 240
     assert np.isfinite([r["steering_angle_deg"] for r in rows]).all()
@@ -147,11 +148,11 @@ def test_bad_real_input_is_a_per_segment_outcome(example, tmp_path):
         if damage == "nan_radar":
             value = np.load(segment / layout.RADAR_VALUE)
             value[::3, layout.RADAR_FORWARD] = np.nan
-            synthetic.save_array(segment / layout.RADAR_VALUE, value)
+            save_array(segment / layout.RADAR_VALUE, value)
         if damage == "repeats":
             times = np.load(segment / layout.FRAME_TIMES)
             times[600] = times[599]
-            synthetic.save_array(segment / layout.FRAME_TIMES, times)
+            save_array(segment / layout.FRAME_TIMES, times)
     result = _prepare(tmp_path, tree)
     rejects = _rejects(result)
     reason, detail = rejects[routes["short_video"]]
