@@ -3,20 +3,27 @@
 from __future__ import annotations
 
 import importlib
+import sys
 from importlib.metadata import version
 from pathlib import Path
 
-import tomllib
 from packaging.requirements import Requirement
 from packaging.version import Version
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # the backport pyproject declares for 3.10
+    import tomli as tomllib
 
 PYPROJECT = Path(__file__).resolve().parents[1] / "pyproject.toml"
 
 
 def _declared() -> dict[str, Requirement]:
+    """The dependencies that apply to this interpreter (environment markers evaluated)."""
     project = tomllib.loads(PYPROJECT.read_text())["project"]
     requirements = [Requirement(r) for r in project["dependencies"]]
-    return {r.name.replace("_", "-").lower(): r for r in requirements}
+    applying = [r for r in requirements if r.marker is None or r.marker.evaluate()]
+    return {r.name.replace("_", "-").lower(): r for r in applying}
 
 
 def test_every_installed_dependency_is_inside_its_declared_range():

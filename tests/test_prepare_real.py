@@ -26,7 +26,7 @@ from pipeline.prepare.sources import SourceSpec
 from pipeline.prepare.stage import prepare
 from pipeline.synthetic.plan import SegmentSpec
 from pipeline.synthetic.segment import save_array, segment_arrays
-from tests.real_segment import (
+from tests.factories.real import (
     EXAMPLE_ROUTE,
     EXAMPLE_SEGMENT,
     NO_OBJECT_M,
