@@ -3,7 +3,7 @@
 VENV     ?= .venv
 PY       := $(VENV)/bin/python
 STAMP    := $(VENV)/.installed
-APT_PKGS := wordnet-base wordnet-sense-index
+APT_PKGS := wordnet-base wordnet-sense-index chromium
 WORKSPACE ?= workspace
 
 .PHONY: demo test lint system venv clean

@@ -1,7 +1,10 @@
-"""`pipeline report`: Table 1 and Table 2 layouts, PNG plots, top concepts, clip_untrained."""
+"""`pipeline report` on hand-made results: table layouts and copies, plots, clip_untrained."""
 
 from __future__ import annotations
 
+import csv
+import io
+import itertools
 import json
 
 import matplotlib.image as mpimg
@@ -12,38 +15,81 @@ from pipeline import results as res
 from pipeline.cli import app
 from pipeline.errors import NotFoundError
 from pipeline.report import ablation_label, build_report
+from pipeline.report.plots import styles
 from pipeline.workspace import Workspace
 from tests.test_results import DCG, DRIVE, write_sample
 
 runner = CliRunner()
 
 
-def test_report_tables_plots_and_concepts(tmp_path):
+def _rows(markdown: str) -> list[list[str]]:
+    """The cells of a Markdown table's lines (header first, the separator left out)."""
+    lines = [line for line in markdown.splitlines() if line.startswith("| ")]
+    return [[c.strip() for c in line.strip("|").split(" | ")] for line in lines]
+
+
+def test_table1_has_conditions_down_models_across_with_units(tmp_path):
     ws = Workspace(tmp_path / "ws")
     write_sample(ws)
     report = build_report(ws)
     assert report.runs == [DCG, DRIVE] and report.clip_untrained
-    lines = report.table1.splitlines()
-    header = [c.strip() for c in lines[0].strip("|").split("|")]
-    assert header[:3] == ["model", "clean (a,d)-MAE", "clean V_10"]
-    assert "P1 σ=0.08 V_10" in header and "P3 σ=0.01 (a,d)-MAE" in header
-    dcg = [c.strip() for c in lines[2].strip("|").split("|")]
-    assert dcg[0] == "DCG" and dcg[1] == "2.000 / 5.000"
-    drive = [c.strip() for c in lines[3].strip("|").split("|")]
-    p3 = header.index("P3 σ=0.01 (a,d)-MAE")
-    assert drive[0] == "DRIVE" and drive[p3] == "4.950 ± 0.636 / 7.650 ± 0.636"
-    table2 = report.table2.splitlines()
-    assert [r.split("|")[1].strip() for r in table2[2:]] == ["A", "A+Ci+Si", "A+Co+So", "all"]
-    assert "3.600 / 6.300" in table2[-1] and "| A | – | – |" in table2[2]
-    text = (report.path / "report.md").read_text()
+    header, *rows = _rows(report.table1)
+    assert header[:4] == [
+        "condition",
+        "DCG (a,d)-MAE angle (deg)",
+        "DCG (a,d)-MAE distance (m)",
+        "DCG V_10",
+    ]
+    assert header[4:] == [h.replace("DCG", "DRIVE") for h in header[1:4]]
+    assert [r[0] for r in rows] == ["clean", "P1 σ=0.03", "P1 σ=0.08", "P3 σ=0.01"]
+    assert rows[0][1:4] == ["2.000", "5.000", "–"]
+    assert rows[3][4:6] == ["4.950 ± 0.636", "7.650 ± 0.636"]
+    legend = report.table1.split("\n\n")[-1]
+    assert "V_10: top-10 concept overlap" in legend and "over P3's 2 seeded draws" in legend
+    assert "–: not evaluated" in legend and "a-MAE (deg): mean" not in legend  # unused: no line
+    _, *t2_rows = _rows(report.table2)
+    assert [r[0] for r in t2_rows] == ["A", "A+Ci+Si", "A+Co+So", "all"]
+    assert t2_rows[-1][1:] == ["3.600", "6.300", "0.800"] and t2_rows[0][1:] == ["–"] * 3
+
+
+def test_table_copies_md_csv_latex_and_untrained_note(tmp_path):
+    ws = Workspace(tmp_path / "ws")
+    write_sample(ws)
+    folder = build_report(ws).path
+    text = (folder / "report.md").read_text()
     assert "clip_untrained" in text.splitlines()[2]
-    assert "a photo of a curve" in text and "d\\|r/0" in text
-    assert "clip_untrained" in (report.path / "table1.md").read_text()
-    assert json.loads((report.path / "report.json").read_text())["clip_untrained"] is True
-    assert len(report.plots) == 3
+    assert "- DCG clean: a photo of a curve; a photo of rain" in text
+    assert "### d|r/0 frame 0" in text and "P1 σ=0.08" not in text.split("## Frames")[1]
+    assert "clip_untrained" in (folder / "table1.md").read_text()
+    assert json.loads((folder / "report.json").read_text())["clip_untrained"] is True
+    rows = list(csv.reader(io.StringIO((folder / "table1.csv").read_text())))
+    std = "DCG (a,d)-MAE angle (deg) std"
+    assert rows[0][:3] == ["condition", "DCG (a,d)-MAE angle (deg)", std]
+    assert rows[1][:3] == ["clean", "2", ""] and rows[4][1:3] == ["5.5", "0.707107"]
+    tex = (folder / "table1.tex").read_text()
+    assert "\\toprule" in tex and "\\cmidrule(lr){2-4}" in tex and "\\bottomrule" in tex
+    assert "\\multicolumn{3}{c}{DRIVE}" in tex and "$V_{10}$" in tex
+    assert "P3 $\\sigma$=0.01 & 5.500 $\\pm$ 0.707" in tex
+
+
+def test_plots_are_200dpi_png_and_svg_with_one_legend(tmp_path):
+    ws = Workspace(tmp_path / "ws")
+    write_sample(ws)
+    report = build_report(ws)
+    names = ["angle_mae.png", "distance_mae.png", "concepts_overlap10.png"]
+    assert [p.name for p in report.plots] == names
     for plot in report.plots:
         image = mpimg.imread(plot)
-        assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 300
+        assert image.ndim == 3 and image.shape[0] > 600 and image.shape[1] > 1200  # 200 dpi
+        svg = plot.with_suffix(".svg").read_text()
+        assert svg.count('id="legend_1"') == 1 and 'id="legend_2"' not in svg
+        assert "Error bars" in svg
+
+
+def test_each_run_has_its_own_line_style():
+    first = list(itertools.islice(styles(), 12))
+    assert len({tuple(sorted((k, str(v)) for k, v in s.items())) for s in first}) == 12
+    assert len({str(s["linestyle"]) for s in first[:6]}) == 6
 
 
 def test_trained_clip_has_no_untrained_note_and_runs_filter(tmp_path):
@@ -52,7 +98,9 @@ def test_trained_clip_has_no_untrained_note_and_runs_filter(tmp_path):
     report = build_report(ws, runs=[DRIVE[:5]])
     assert report.runs == [DRIVE] and not report.clip_untrained
     assert "clip_untrained" not in (report.path / "report.md").read_text()
-    assert report.table1.splitlines()[2].split("|")[2].strip() == "–"
+    assert "clip_untrained" not in report.page.read_text()
+    header, *rows = _rows(report.table1)
+    assert rows[0][header.index("DCG (a,d)-MAE angle (deg)")] == "–"
 
 
 def test_cli_report_and_errors(tmp_path):
@@ -62,7 +110,7 @@ def test_cli_report_and_errors(tmp_path):
     write_sample(ws)
     done = runner.invoke(app, ["--workspace", str(ws.root), "report"])
     assert done.exit_code == 0, done.output
-    assert "clip_untrained: true" in done.output and "| DCG |" in done.output
+    assert "clip_untrained: true" in done.output and "| clean | 2.000 | 5.000 |" in done.output
     assert (res.results_dir(ws) / "report" / "plots" / "angle_mae.png").is_file()
     unknown = runner.invoke(app, ["--workspace", str(ws.root), "report", "--runs", "zzz"])
     assert unknown.exit_code == 3 and "run 'zzz' has no evaluation results" in unknown.output

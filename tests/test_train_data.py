@@ -1,16 +1,19 @@
 """Training data layer, plus `toy_workspace`: a learnable toy problem the training tests share.
 
 The toy workspace holds a prepared dataset with smooth per-segment signals (and stretches with
-no lead), an image cache whose embeddings encode the frame's signals along fixed directions,
-and a concept set whose text embeddings include those directions; all in the layouts of
-pipeline/dataset_format.py and pipeline/embed.py, written directly so the tests need no CLIP.
+no lead) and a few real JPEG frames cycled over its rows, an image cache whose embeddings
+encode the frame's signals along fixed directions, and a concept set whose text embeddings
+include those directions; all in the layouts of pipeline/dataset_format.py and
+pipeline/embed.py, written directly so the tests need no CLIP.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -22,6 +25,7 @@ from pipeline import dataset_format as fmt
 from pipeline import embed
 from pipeline.errors import InputDataError, NotFoundError
 from pipeline.workspace import Workspace, artifact_id
+from tests.dataset_factory import synthetic_frame
 from training.data import batches, epoch_order, load_split, segment_bounds, signal_stats
 from training.inputs import TrainInputs, resolve_inputs, split_images
 from training.model import SIGNALS
@@ -53,6 +57,13 @@ def _signals(rng: np.random.Generator, steps: int) -> np.ndarray:
     return np.stack([angle, distance, speed], axis=1).astype(np.float32)
 
 
+@functools.cache
+def _toy_jpegs(count: int = 8) -> tuple[bytes, ...]:
+    """A few decodable 224x224 road-like JPEGs the toy frames cycle through (for the report)."""
+    rng = np.random.default_rng(99)
+    return tuple(cv2.imencode(".jpg", synthetic_frame(rng))[1].tobytes() for _ in range(count))
+
+
 def _split_table(split: str, segments: int, steps: int, rng: np.random.Generator) -> pa.Table:
     rows: dict[str, list] = {f.name: [] for f in fmt.FRAME_SCHEMA}
     for segment in range(segments):
@@ -66,7 +77,7 @@ def _split_table(split: str, segments: int, steps: int, rng: np.random.Generator
                 "frame_index": frame,
                 "source_frame_index": frame * 5,
                 "t_boot": frame * 0.25,
-                "image": b"jpeg",
+                "image": _toy_jpegs()[(segment * steps + frame) % len(_toy_jpegs())],
                 "steering_angle_deg": float(signals[frame, 0]),
                 "speed_mps": float(signals[frame, 2]),
                 "lead_distance_m": None

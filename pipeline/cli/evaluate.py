@@ -109,16 +109,29 @@ def report_command(
     k: int | None = typer.Option(
         None, help="Top-k size to report (default: 10, else the smallest evaluated)."
     ),
-    frames: int = typer.Option(3, help="Frames per model in the top-concepts section."),
+    frames: int | None = typer.Option(
+        None, help="Frames in the page's frame browser, a seeded sample [default: 24]."
+    ),
+    segments: int | None = typer.Option(
+        None, help="Test segments in the page's segment view [default: 3]."
+    ),
 ) -> None:
-    """Table 1 and Table 2 (Markdown), plots (PNG) and top concepts under results/report/."""
+    """Table 1 and 2 (Markdown, CSV, LaTeX), plots and index.html under results/report/."""
     from pipeline.report import build_report
 
     chosen = parse_list(runs, str, "--runs") if runs else None
-    report = build_report(workspace_of(ctx), runs=chosen, split=split, k=k, frames=frames)
+    counts = {"frames": frames, "segments": segments}
+    report = build_report(
+        workspace_of(ctx),
+        runs=chosen,
+        split=split,
+        k=k,
+        **{name: value for name, value in counts.items() if value is not None},
+    )
     if report.clip_untrained:
         out_console.print("clip_untrained: true (CLIP had no pretrained weights)", highlight=False)
     out_console.print(f"report: {report.path}", highlight=False)
+    out_console.print(f"page: {report.page} (open it in a browser)", highlight=False)
     out_console.print(f"runs: {', '.join(report.runs)}", highlight=False)
     typer.echo(report.table1)
     typer.echo(report.table2)
