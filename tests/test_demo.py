@@ -24,7 +24,7 @@ def test_demo_runs_every_stage_and_prints_both_tables(tmp_path):
         for m in ws.manifests("run")
     }
     assert len(runs) == 5  # DCG, DRIVE and the three ablation rows
-    assert "| DCG |" in out.stdout and "| DRIVE |" in out.stdout
+    assert "DCG (a,d)-MAE angle (deg)" in out.stdout and "DRIVE V_10" in out.stdout
     for row in ("| A |", "| A+Ci+Si |", "| A+Co+So |", "| all |"):
         assert row in out.stdout
     checks = [line for line in out.stdout.splitlines() if line.startswith("clip check ")]
@@ -35,3 +35,8 @@ def test_demo_runs_every_stage_and_prints_both_tables(tmp_path):
     assert (tmp_path / "results" / "clip_check.parquet").is_file()
     assert "p1" in out.stdout.split("pipeline query")[1]
     assert (tmp_path / "results" / "report" / "report.md").is_file()
+    page = (tmp_path / "results" / "report" / "index.html").read_text(encoding="utf-8")
+    shown = json.loads((tmp_path / "results" / "report" / "report.json").read_text())
+    assert 0 < len(shown["frames"]) <= 24 and 0 < len(shown["segments"]) <= 3
+    assert page.count('class="card"') == len(shown["frames"]) == page.count('alt="frame"')
+    assert page.count('alt="segment"') == len(shown["segments"])

@@ -66,7 +66,8 @@ def demo_command(
             highlight=False,
         )
     report = summary.report
-    out_console.print(f"\nreport: {report.path}\n", highlight=False)
+    out_console.print(f"\nreport: {report.path}", highlight=False)
+    out_console.print(f"page: {report.page} (open it in a browser)\n", highlight=False)
     out_console.print(report.table1, highlight=False, markup=False, soft_wrap=True)
     out_console.print(report.table2, highlight=False, markup=False, soft_wrap=True)
     out_console.print(
