@@ -17,16 +17,24 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from pipeline import dataset_format as fmt
-from pipeline import results as res
 from pipeline.cli import app
-from pipeline.report import build_report
-from pipeline.report.data import ReportData
-from pipeline.report.frames import HELD, LEFT, NEW, browser_conditions, frame_cards, marked, overlap
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
+from pipeline.prepare import format as fmt
+from pipeline.results import tables as res
+from pipeline.results.report import build_report
+from pipeline.results.report.data import ReportData
+from pipeline.results.report.frames import (
+    HELD,
+    LEFT,
+    NEW,
+    browser_conditions,
+    frame_cards,
+    marked,
+    overlap,
+)
 from tests.browser import load_page
 from tests.test_evaluate import _session_toy
-from training.evaluate import EvalGrid, evaluate
+from training.evaluate.stage import EvalGrid, evaluate
 
 K = 3
 GRID = EvalGrid(p1=(0.08,), p2=(), p3=(0.01,), p3_draws=2, ks=(K,))
