@@ -12,6 +12,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from pipeline.core.errors import UsageError
+from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
 from pipeline.results.report import render
 from pipeline.results.report.data import ReportData, run_label
@@ -59,6 +60,7 @@ def _check_counts(frames: int, segments: int) -> None:
 
 
 def _pick_k(data: ReportData, k: int | None) -> int:
+    """--k if it was evaluated; by default 10, else the smallest evaluated size."""
     if k is None:
         return DEFAULT_K if DEFAULT_K in data.ks or not data.ks else data.ks[0]
     if k not in data.ks:
@@ -116,7 +118,8 @@ def _frames_markdown(cards: list[FrameCard], k: int) -> list[str]:
     return lines
 
 
-def _markdown(data, tables, plots, cards, note, k) -> str:
+def _markdown(data: ReportData, tables: list[Table], plots, cards, note, k: int) -> str:
+    """report.md: the runs, both tables with legends, the plots and the frames' concepts."""
     body = [
         f"# Evaluation report ({data.split} split)",
         "",
@@ -131,6 +134,20 @@ def _markdown(data, tables, plots, cards, note, k) -> str:
     body += ["## Plots", "", *(f"![{p.stem}]({PLOTS_DIR}/{p.name})" for p in plots), ""]
     body += ["## Frames", "", *_frames_markdown(cards, k)]
     return "\n".join(body) + "\n"
+
+
+def _meta(data: ReportData, k: int, generated: datetime, plots, cards, traces) -> dict:
+    """report.json: what the report was made from and what it shows."""
+    return {
+        "runs": data.run_ids,
+        "split": data.split,
+        "k": k,
+        "clip_untrained": data.clip_untrained,
+        "generated_at": generated.isoformat(),
+        "plots": plots,
+        "frames": [[c.segment_id, c.frame_index] for c in cards],
+        "segments": [s.segment_id for s in traces],
+    }
 
 
 def _frames_note(cards: list[FrameCard]) -> str:
@@ -150,7 +167,7 @@ def _replace_dir(staging: Path, final: Path) -> None:
 
 
 def build_report(
-    ws,
+    ws: Workspace,
     *,
     runs: Sequence[str] | None = None,
     split: str = "test",
@@ -191,16 +208,7 @@ def build_report(
         frames_note=_frames_note(cards),
     )
     (staging / PAGE).write_text(render_page(page), encoding="utf-8")
-    meta = {
-        "runs": data.run_ids,
-        "split": split,
-        "k": k,
-        "clip_untrained": data.clip_untrained,
-        "generated_at": generated.isoformat(),
-        "plots": [p.name for p in plots],
-        "frames": [[c.segment_id, c.frame_index] for c in cards],
-        "segments": [s.segment_id for s in traces],
-    }
+    meta = _meta(data, k, generated, [p.name for p in plots], cards, traces)
     (staging / FILES["meta"]).write_text(json.dumps(meta, indent=2) + "\n")
     _replace_dir(staging, final)
     log.info("report: %s (%d frames, %d segments)", final / PAGE, len(cards), len(traces))

@@ -124,6 +124,7 @@ class ReportData:
         return None if figure is None or figure.missing else figure
 
     def run(self, run_id: str) -> dict:
+        """The runs-table row of one selected run."""
         return next(r for r in self.runs if r["run_id"] == run_id)
 
     def stage_models(self) -> dict[str, dict[str, str]]:

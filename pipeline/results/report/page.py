@@ -157,6 +157,7 @@ def _number(value: float | None, unit: str = "") -> str:
 
 
 def _concept_list(label: str, concepts) -> str:
+    """One condition's concepts: held plain, new marked, left struck through."""
     items = []
     for c in concepts:
         text = escape(c.statement)
@@ -222,6 +223,7 @@ def browser_section(inputs: PageInputs) -> str:
 
 
 def segments_section(segments: list[SegmentPlot]) -> str:
+    """One figure per sampled segment, each linking its SVG."""
     figures = "".join(
         f'<figure><img src="{escape(s.png.parent.name)}/{escape(s.png.name)}" alt="segment">'
         f'<figcaption>{escape(s.segment_id)} (<a href="{escape(s.svg.parent.name)}/'

@@ -34,6 +34,7 @@ class MetricPlot:
 
 
 def pyplot():
+    """matplotlib.pyplot on the Agg backend, imported only when a figure is drawn."""
     import matplotlib
 
     matplotlib.use("Agg")
