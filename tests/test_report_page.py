@@ -88,6 +88,8 @@ def test_page_has_every_run_both_tables_and_n_frame_cards(evaluated):
     report = build_report(evaluated, frames=12)
     page = _outline(report.page)
     assert page.first_in_body == ("p", "warning")  # the untrained-CLIP warning comes first
+    text = report.page.read_text(encoding="utf-8")
+    assert not re.search(r'(src|href)="(https?:)?//', text) and "<link" not in text  # no fetches
     assert {"runs", "table1", "table2", "plots", "frames", "segments"} <= set(page.ids)
     assert all(run_id in page.cells for run_id in report.runs) and len(report.runs) == 2
     assert page.classes.count("card") == 12 == report.frames == len(page.images)
@@ -148,16 +150,16 @@ def test_marked_and_overlap_on_a_hand_example():
 
 
 def test_copied_results_and_dataset_render_the_same_page(evaluated, tmp_path):
-    first = build_report(evaluated, frames=6).page.read_text(encoding="utf-8")
+    first = build_report(evaluated, frames=6, segments=1).page.read_text(encoding="utf-8")
     copy = Workspace(tmp_path / "elsewhere")
     shutil.copytree(res.results_dir(evaluated), res.results_dir(copy))
     dataset = _dataset(evaluated)
     shutil.copytree(evaluated.path(fmt.KIND, dataset), copy.path(fmt.KIND, dataset))
-    second = build_report(copy, frames=6).page.read_text(encoding="utf-8")
+    second = build_report(copy, frames=6, segments=1).page.read_text(encoding="utf-8")
     stamp = re.compile(r"generated \d{4}-\d\d-\d\d \d\d:\d\d UTC")
     assert stamp.sub("", first) == stamp.sub("", second)
     shutil.rmtree(copy.path(fmt.KIND, dataset))
-    bare = build_report(copy, frames=6)
+    bare = build_report(copy, frames=6, segments=0)
     page = _outline(bare.page)
     assert page.images == [] and "is not in this workspace" in bare.page.read_text()
 

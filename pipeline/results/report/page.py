@@ -54,7 +54,8 @@ align-items:center;justify-content:center;text-align:center;font-size:12px;color
 gap:12px;font-size:12px}.models h4{margin:0 0 4px}.card table{font-size:12px}
 .concepts{display:grid;grid-template-columns:repeat(3,1fr);gap:6px}.concepts ol{margin:2px 0;
 padding-left:18px}.concepts li{overflow-wrap:anywhere}li.left{list-style:none;color:#8c959f}
-mark{background:#ffd8b5}.hidden{display:none}
+mark{background:#ffd8b5}.hidden{display:none}th[colspan]{text-align:center}
+.concepts div+div li.held{color:#6e7781}
 """
 SCRIPT = """
 (function(){
