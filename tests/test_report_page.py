@@ -18,6 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 from pipeline.cli import app
+from pipeline.core.errors import InputDataError
 from pipeline.core.workspace import Workspace
 from pipeline.prepare import format as fmt
 from pipeline.results import tables as res
@@ -162,6 +163,17 @@ def test_copied_results_and_dataset_render_the_same_page(evaluated, tmp_path):
     bare = build_report(copy, frames=6, segments=0)
     page = _outline(bare.page)
     assert page.images == [] and "is not in this workspace" in bare.page.read_text()
+
+
+def test_damaged_dataset_shard_is_a_clear_error(evaluated, tmp_path):
+    copy = Workspace(tmp_path / "damaged")
+    shutil.copytree(res.results_dir(evaluated), res.results_dir(copy))
+    dataset = _dataset(evaluated)
+    shutil.copytree(evaluated.path(fmt.KIND, dataset), copy.path(fmt.KIND, dataset))
+    (shard,) = fmt.split_shards(copy.path(fmt.KIND, dataset), "test")
+    shard.write_bytes(shard.read_bytes()[:100])
+    with pytest.raises(InputDataError, match=r"test-00000-of-00001\.parquet"):
+        build_report(copy, frames=2, segments=0)
 
 
 def test_cli_report_counts_are_checked(evaluated):

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from pipeline.core.workspace import Workspace
+from pipeline.core.workspace import Workspace, reading
 from pipeline.prepare import format as fmt
 from pipeline.results import tables as res
 from pipeline.results.report.data import ReportData, records
@@ -167,7 +167,9 @@ def sample_frames(data: ReportData, runs: list[str], count: int) -> list[Key]:
     return [keys[i] for i in sorted(picked)]
 
 
-def frame_images(ws: Workspace, dataset: str | None, keys: list[Key]) -> tuple[dict, str]:
+def frame_images(
+    ws: Workspace, dataset: str | None, split: str, keys: list[Key]
+) -> tuple[dict, str]:
     """JPEG bytes by (segment, frame) from the dataset's shards, and a note when there are none."""
     if not dataset or not ws.exists(fmt.KIND, dataset):
         named = f"dataset {dataset} is not in this workspace" if dataset else "no dataset recorded"
@@ -177,12 +179,13 @@ def frame_images(ws: Workspace, dataset: str | None, keys: list[Key]) -> tuple[d
     wanted = set(keys)
     segments = sorted({s for s, _ in keys})
     images = {}
-    for shard in sorted((ws.path(fmt.KIND, dataset) / fmt.DATA_DIR).glob("*.parquet")):
-        table = pq.read_table(
-            shard,
-            columns=["segment_id", "frame_index", "image"],
-            filters=[("segment_id", "in", segments)],
-        )
+    for shard in fmt.split_shards(ws.path(fmt.KIND, dataset), split):
+        with reading(shard, "prepare the dataset again, or move it away to report without frames"):
+            table = pq.read_table(
+                shard,
+                columns=["segment_id", "frame_index", "image"],
+                filters=[("segment_id", "in", segments)],
+            )
         for row in table.to_pylist():
             if (row["segment_id"], row["frame_index"]) in wanted:
                 images[(row["segment_id"], row["frame_index"])] = row["image"]
@@ -227,7 +230,7 @@ def frame_cards(data: ReportData, k: int, count: int, folder: Path) -> list[Fram
     conditions = browser_conditions(data)
     topk = topk_rows(data.ws, data.split, runs, conditions, k, segments)
     predictions = prediction_rows(data.ws, data.split, runs, conditions, segments)
-    images, note = frame_images(data.ws, data.run(runs[0])["dataset"], keys)
+    images, note = frame_images(data.ws, data.run(runs[0])["dataset"], data.split, keys)
     folder.mkdir(parents=True, exist_ok=True)
     cards = []
     for index, (segment, frame) in enumerate(keys):

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 
 from pipeline.core.workspace import Workspace
 from pipeline.prepare import format as fmt
@@ -50,19 +52,16 @@ def sample_segments(data: ReportData, runs: list[str], count: int) -> list[str]:
     return [ids[i] for i in sorted(picked)]
 
 
-def frame_times(ws: Workspace, dataset: str | None, segments: list[str]) -> dict:
+def frame_times(ws: Workspace, dataset: str | None, split: str, segments: list[str]) -> dict:
     """(segment, frame) -> seconds since the segment's first kept frame; {} without the dataset."""
     if not dataset or not ws.exists(fmt.KIND, dataset):
         return {}
-    times: dict = {}
-    for split in fmt.SPLITS:
-        if not fmt.split_shards(ws.path(fmt.KIND, dataset), split):
-            continue
-        table = fmt.read_split(
-            ws.path(fmt.KIND, dataset), split, ["segment_id", "frame_index", "t_boot"]
-        )
-        for row in table.filter(np.isin(table.column("segment_id"), segments)).to_pylist():
-            times[(row["segment_id"], row["frame_index"])] = row["t_boot"]
+    folder = ws.path(fmt.KIND, dataset)
+    if not fmt.split_shards(folder, split):
+        return {}
+    table = fmt.read_split(folder, split, ["segment_id", "frame_index", "t_boot"])
+    chosen = table.filter(pc.is_in(table.column("segment_id"), value_set=pa.array(segments)))
+    times = {(r["segment_id"], r["frame_index"]): r["t_boot"] for r in chosen.to_pylist()}
     starts = {}
     for (segment, _), t in times.items():
         starts[segment] = min(t, starts.get(segment, t))
@@ -135,7 +134,7 @@ def segment_plots(data: ReportData, k: int, count: int, folder: Path) -> list[Se
         conditions,
         k,
     )
-    times = frame_times(data.ws, data.run(runs[0])["dataset"], segments)
+    times = frame_times(data.ws, data.run(runs[0])["dataset"], data.split, segments)
     folder.mkdir(parents=True, exist_ok=True)
     plots = []
     for index, segment in enumerate(segments):
