@@ -35,7 +35,8 @@ from pipeline.results.report.frames import (
 )
 from tests.browser import load_page
 from tests.test_evaluate import _session_toy
-from training.evaluate.stage import EvalGrid, evaluate
+from training.evaluate.grid import EvalGrid
+from training.evaluate.stage import evaluate
 
 K = 3
 GRID = EvalGrid(p1=(0.08,), p2=(), p3=(0.01,), p3_draws=2, ks=(K,))
