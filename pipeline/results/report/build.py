@@ -12,6 +12,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from pipeline.core.errors import UsageError
+from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
 from pipeline.results.report import render
@@ -136,6 +137,18 @@ def _markdown(data: ReportData, tables: list[Table], plots, cards, note, k: int)
     return "\n".join(body) + "\n"
 
 
+def _draw(data: ReportData, k: int, frames: int, segments: int, staging: Path):
+    """The plots, the frame cards and the segment figures, with a progress bar (seconds each)."""
+    with progress_bar("report", 3) as bar:
+        plots = metric_plots(data, k, staging / PLOTS_DIR)
+        bar.update(0, advance=1, rate="plots")
+        cards = frame_cards(data, k, frames, staging / FRAMES_DIR)
+        bar.update(0, advance=1, rate="frames")
+        traces = segment_plots(data, k, segments, staging / SEGMENTS_DIR)
+        bar.update(0, advance=1, rate="segments")
+    return plots, cards, traces
+
+
 def _meta(data: ReportData, k: int, generated: datetime, plots, cards, traces) -> dict:
     """report.json: what the report was made from and what it shows."""
     return {
@@ -186,10 +199,8 @@ def build_report(
     shutil.rmtree(staging, ignore_errors=True)
     (staging / PLOTS_DIR).mkdir(parents=True)
     links = _write_tables(staging, tables, note)
-    plots = metric_plots(data, k, staging / PLOTS_DIR)
+    plots, cards, traces = _draw(data, k, frames, segments, staging)
     pngs = [p for p in plots if p.suffix == ".png"]
-    cards = frame_cards(data, k, frames, staging / FRAMES_DIR)
-    traces = segment_plots(data, k, segments, staging / SEGMENTS_DIR)
     (staging / FILES["report"]).write_text(
         _markdown(data, tables, pngs, cards, note, k), encoding="utf-8"
     )
