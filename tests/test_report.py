@@ -17,7 +17,7 @@ from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
 from pipeline.results.report import ablation_label, build_report
 from pipeline.results.report.plots import styles
-from tests.test_results import DCG, DRIVE, write_sample
+from tests.factories.results import DCG, DRIVE, write_sample
 
 runner = CliRunner()
 

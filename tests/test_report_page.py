@@ -1,8 +1,9 @@
 """`results/report/index.html` from an evaluated toy workspace: its structure, that a results
 folder copied with its dataset renders the same page, and a headless chromium load.
 
-The workspace is the evaluation toy of test_evaluate (a tiny DCG and DRIVE on toy frames that
-are real JPEGs), evaluated once per module on clean, P1 sigma 0.08, P3 (two draws) and PGD.
+The workspace is tests/factories/evaluation.py's evaluation toy (a tiny DCG and DRIVE on toy
+frames that are real JPEGs), evaluated once per module on clean, P1 sigma 0.08, P3 (two draws)
+and PGD.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from pipeline.results.report.frames import (
     overlap,
 )
 from tests.browser import load_page
-from tests.test_evaluate import _session_toy
+from tests.factories.evaluation import eval_toy
 from training.evaluate.grid import EvalGrid
 from training.evaluate.stage import evaluate
 
@@ -46,7 +47,7 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def evaluated(tmp_path_factory: pytest.TempPathFactory) -> Workspace:
     """A copy of the evaluation toy with DCG and DRIVE evaluated on its test split."""
-    toy = _session_toy()
+    toy = eval_toy()
     root = tmp_path_factory.mktemp("report-page") / "ws"
     shutil.copytree(toy.ws.root, root)
     ws = Workspace(root)
