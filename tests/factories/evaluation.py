@@ -16,7 +16,7 @@ import numpy as np
 from concept_sets import registry
 from pipeline.core.workspace import Workspace, artifact_id
 from pipeline.embed import cache, readers
-from tests.factories.toy import toy_identity, toy_model_extra, toy_workspace
+from tests.factories.toy import publish_text_cache, toy_identity, toy_workspace
 from training.dcg.config import preset_config
 from training.dcg.train import train_dcg
 from training.drive.config import drive_config
@@ -84,21 +84,7 @@ def perturbed_set(ws: Workspace, base: str, text_id: str, rate: float) -> str:
     text = readers.load_text_embeddings(ws, text_id).float().numpy().copy()
     text[:changed] += np.random.default_rng(changed).normal(scale=0.5, size=text[:changed].shape)
     text /= np.linalg.norm(text, axis=1, keepdims=True)
-    perturbed_text = cache.text_cache_id(set_id, toy_identity("toy-clip"))
-    params = {"content": cache.TEXT, "clip": toy_identity("toy-clip")}
-    with ws.publishing(
-        cache.KIND,
-        perturbed_text,
-        inputs={"concepts": set_id},
-        parameters=params,
-        schema_version=cache.SCHEMA_VERSION,
-    ) as (staging, manifest):
-        np.save(staging / cache.TEXT_FILE, text.astype(cache.DTYPE))
-        manifest.extra = {
-            **toy_model_extra("toy-clip"),
-            "content": cache.TEXT,
-            "concept_set": set_id,
-        }
+    publish_text_cache(ws, set_id, text)
     return set_id
 
 

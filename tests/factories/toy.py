@@ -183,6 +183,12 @@ def publish_concepts(ws: Workspace, *, size: int = TOY_CONCEPTS, clip: str = "to
     rng = np.random.default_rng(size)
     text = np.concatenate([dirs[:3], rng.normal(size=(size - 3, TOY_DIM))])
     text /= np.linalg.norm(text, axis=1, keepdims=True)
+    return set_id, publish_text_cache(ws, set_id, text, clip)
+
+
+def publish_text_cache(ws: Workspace, set_id: str, text: np.ndarray, clip: str = "toy-clip") -> str:
+    """Publish a concept set's text embeddings as the toy model's text cache; its id."""
+    text_id = cache.text_cache_id(set_id, toy_identity(clip))
     params = {"content": cache.TEXT, "clip": toy_identity(clip)}
     with ws.publishing(
         cache.KIND,
@@ -193,7 +199,7 @@ def publish_concepts(ws: Workspace, *, size: int = TOY_CONCEPTS, clip: str = "to
     ) as (staging, manifest):
         np.save(staging / cache.TEXT_FILE, text.astype(cache.DTYPE))
         manifest.extra = {**toy_model_extra(clip), "content": cache.TEXT, "concept_set": set_id}
-    return set_id, text_id
+    return text_id
 
 
 def toy_workspace(
