@@ -22,16 +22,9 @@ from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
 from tests.factories.evaluation import EvalToy, K, eval_toy
 from training.dcg.train import load_data, load_trained
-from training.evaluate.grid import EvalGrid
+from training.evaluate.grid import DEFAULT_P1, DEFAULT_P2, EvalGrid, check_levels
 from training.evaluate.metrics import error_metrics, topk_overlap
-from training.evaluate.perturbations import (
-    DEFAULT_P1,
-    DEFAULT_P2,
-    adversarial_images,
-    attack_config,
-    check_levels,
-    with_parameter_noise,
-)
+from training.evaluate.perturbations import adversarial_images, attack_config, with_parameter_noise
 from training.evaluate.stage import RunEvaluation, evaluate, evaluate_run, latest_runs
 
 runner = CliRunner()

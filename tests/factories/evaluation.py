@@ -21,7 +21,7 @@ from training.dcg.config import preset_config
 from training.dcg.train import train_dcg
 from training.drive.config import drive_config
 from training.drive.train import train_drive
-from training.evaluate.perturbations import DEFAULT_P1, DEFAULT_P2
+from training.evaluate.grid import DEFAULT_P1, DEFAULT_P2
 
 SMALL = {"train": 4, "validation": 2, "test": 2}
 STEPS = 20
