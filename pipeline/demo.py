@@ -35,11 +35,11 @@ SCENE_SPLITS = (0.75, 0.05, 0.2)
 STUDY_RATES = (0.05, 0.1, 0.15)
 ABLATION = {"A": (), "A+Ci+Si": ("ci", "si"), "A+Co+So": ("co", "so")}
 DEMO_QUERY = (
-    "select r.stage, r.losses, m.perturbation, m.level, m.task, m.metric, m.k, "
+    "select r.stage, r.losses, m.perturbation, m.level, m.head, m.metric, m.k, "
     "round(avg(m.value), 3) as value, sum(m.n) as n "
     "from metrics m join runs r using (run_id) "
     "where m.perturbation = 'p1' and m.metric in ('mae', 'overlap') "
-    "group by all order by r.stage, r.losses, m.task, m.metric, m.level"
+    "group by all order by r.stage, r.losses, m.head, m.metric, m.level"
 )
 
 

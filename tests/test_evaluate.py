@@ -48,7 +48,7 @@ def _value(rows, perturbation, task, metric, level=None, k=None, draw=0):
         r["value"]
         for r in rows
         if r["perturbation"] == perturbation
-        and r["task"] == task
+        and r["head"] == task
         and r["metric"] == metric
         and r["k"] == k
         and r["draw"] == draw
@@ -68,7 +68,7 @@ def test_grid_writes_every_condition_with_counts(etoy):
     assert conditions == expected
     data = load_data(etoy.ws, load_trained(etoy.ws, etoy.dcg).inputs, "test", 240)
     with_lead = int(np.isfinite(data.signals[:, 1]).sum())
-    clean_distance = [r for r in rows if r["perturbation"] == "clean" and r["task"] == "distance"]
+    clean_distance = [r for r in rows if r["perturbation"] == "clean" and r["head"] == "distance"]
     assert {r["metric"] for r in clean_distance} == {"mae", "bias", "mean_error", "rmse"}
     assert {r["n"] for r in clean_distance} == {with_lead} and with_lead < data.rows
     assert _value(rows, "clean", "angle", "mae") == pytest.approx(
@@ -88,9 +88,9 @@ def test_metrics_agree_with_stored_predictions(etoy):
     found = run_query(
         etoy.ws,
         "select m.value, p.mae, p.frames, m.n from metrics m join ("
-        " select perturbation, level, task, avg(abs(prediction - target)) mae,"
+        " select perturbation, level, head, avg(abs(prediction - target)) mae,"
         " count(target) frames from predictions where condition = 'p1:0.08' group by all) p"
-        " using (perturbation, level, task) where m.metric = 'mae'",
+        " using (perturbation, level, head) where m.metric = 'mae'",
     )
     assert len(found.rows) == 2
     for value, mae, frames, n in found.rows:

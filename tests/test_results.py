@@ -68,7 +68,7 @@ def test_views_exist_even_without_files_and_summary_averages_draws(tmp_path):
     con = res.connect(ws)
     value, std, draws = con.execute(
         "select value, std, draws from metric_summary where run_id = ? and perturbation = 'p3'"
-        " and task = 'angle'",
+        " and head = 'angle'",
         [DCG],
     ).fetchone()
     assert (value, draws) == (pytest.approx(5.5), 2) and std == pytest.approx(0.7071, abs=1e-3)
@@ -94,7 +94,7 @@ def test_a_narrower_re_evaluation_keeps_the_conditions_it_did_not_recompute(tmp_
     assert conditions == {("clean", 0.0, 0), ("p1", 0.03, 0), ("p1", 0.08, 0), ("p3", 0.01, 0)}
 
     def key(row):
-        return row["perturbation"], row["level"], row["draw"], row["task"], row["metric"]
+        return row["perturbation"], row["level"], row["draw"], row["head"], row["metric"]
 
     first, second = ({key(r): r["value"] for r in table} for table in (metric_rows("r1"), again))
     for row in rows:

@@ -18,11 +18,12 @@ from pathlib import Path
 
 from pipeline.core.errors import InputDataError, NotFoundError, UsageError
 from pipeline.core.workspace import STAGING, Workspace, artifact_id, write_json_atomic
+from pipeline.results.tables import RUN_CONFIG_FILE, RUN_METRICS_FILE
 
 KIND = "run"
 SCHEMA_VERSION = 1
-CONFIG_FILE = "config.json"
-METRICS_FILE = "metrics.parquet"
+CONFIG_FILE = RUN_CONFIG_FILE
+METRICS_FILE = RUN_METRICS_FILE
 CHECKPOINT_DIR = "checkpoints"
 BEST_CHECKPOINT = f"{CHECKPOINT_DIR}/best.pt"
 LAST_CHECKPOINT = f"{CHECKPOINT_DIR}/last.pt"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 from pipeline.cli.app import app
@@ -147,13 +149,18 @@ def evaluate_command(
 def query_command(
     ctx: typer.Context,
     sql: str = typer.Argument(..., help="A SELECT over the results views."),
-    format: str = typer.Option("table", "--format", "-f", help="table | csv | json."),
+    format: str | None = typer.Option(
+        None, "--format", "-f", help="table | csv | json [default: table, or --output's]."
+    ),
+    output: Path | None = typer.Option(
+        None, "--output", "-o", help="Write the rows to FILE.csv, FILE.parquet or FILE.json."
+    ),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing --output file."),
 ) -> None:
     """Read-only SQL (DuckDB) over the results tables."""
-    from pipeline.results.query import format_result, run_query
+    from pipeline.results.query import query_to
 
-    text = format_result(run_query(workspace_of(ctx), sql), format)
-    typer.echo(text)
+    typer.echo(query_to(workspace_of(ctx), sql, fmt=format, output=output, force=force))
 
 
 @app.command("report")

@@ -24,6 +24,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from pipeline.core.environment import environment
 from pipeline.core.errors import InputDataError, LockedError, NotFoundError, UsageError
 
 log = logging.getLogger(__name__)
@@ -161,6 +162,7 @@ class Manifest:
     schema_version: int
     created_at: str = ""
     packages: dict = field(default_factory=dict)
+    environment: dict = field(default_factory=dict)
     files: dict = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
@@ -325,6 +327,7 @@ class Workspace:
                 shutil.rmtree(final)
             manifest.created_at = datetime.now(timezone.utc).isoformat()
             manifest.packages = package_versions()
+            manifest.environment = environment()
             drop_temporaries(staging)
             manifest.files = hash_files(staging)
             write_json_atomic(staging / MANIFEST, asdict(manifest))

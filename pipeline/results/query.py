@@ -1,4 +1,5 @@
-"""`pipeline query`: read-only SQL over the results views, printed as a table, CSV or JSON.
+"""`pipeline query`: read-only SQL over the results views, printed as a table, CSV or JSON, or
+written to a .csv, .parquet or .json file (`--output`).
 
 Only SELECT statements run (WITH ... SELECT, DESCRIBE and SUMMARIZE count as SELECT); anything
 that could write (CREATE, COPY, INSERT, ATTACH, SET, PRAGMA, ...) is refused before it runs, and
@@ -12,13 +13,16 @@ import io
 import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from pipeline.core.errors import UsageError
-from pipeline.core.workspace import Workspace
+from pipeline.core.workspace import Workspace, atomic_path
 from pipeline.results import tables as results
 
 FORMATS = ("table", "csv", "json")
+# --output FILE: the format each file extension writes.
+OUTPUT_FORMATS = {".csv": "csv", ".json": "json", ".parquet": "parquet"}
 MAX_CELL = 60
 
 
@@ -96,17 +100,22 @@ def _cell(value: Any) -> str:
     return text if len(text) <= MAX_CELL else text[: MAX_CELL - 1] + "…"
 
 
+def _distinct_columns(result: QueryResult, what: str) -> None:
+    """Refuse repeated column names where the output keys rows by name (JSON, Parquet)."""
+    repeated = sorted({c for c in result.columns if result.columns.count(c) > 1})
+    if repeated:
+        raise UsageError(
+            f"{what} needs distinct column names; {', '.join(repeated)} appears more than once "
+            "(rename with AS)"
+        )
+
+
 def format_result(result: QueryResult, fmt: str = "table") -> str:
     """The rows as an aligned text table, CSV (with header) or a JSON list of objects."""
     if fmt not in FORMATS:
         raise UsageError(f"--format must be one of {', '.join(FORMATS)}, not {fmt!r}")
     if fmt == "json":
-        repeated = sorted({c for c in result.columns if result.columns.count(c) > 1})
-        if repeated:
-            raise UsageError(
-                f"--format json needs distinct column names; {', '.join(repeated)} appears more "
-                "than once (rename with AS)"
-            )
+        _distinct_columns(result, "--format json")
         records = [dict(zip(result.columns, map(_plain, row), strict=True)) for row in result.rows]
         return json.dumps(records, indent=2, ensure_ascii=False)
     if fmt == "csv":
@@ -124,3 +133,54 @@ def format_result(result: QueryResult, fmt: str = "table") -> str:
     ]
     lines.append(f"({len(cells)} row{'' if len(cells) == 1 else 's'})")
     return "\n".join(lines)
+
+
+def output_format(path: Path, fmt: str | None) -> str:
+    """The format --output writes, from its extension; --format, when given, must agree."""
+    found = OUTPUT_FORMATS.get(path.suffix.lower())
+    if found is None:
+        raise UsageError(
+            f"--output {path}: unknown extension {path.suffix or '(none)'!r}; use one of "
+            f"{', '.join(OUTPUT_FORMATS)}"
+        )
+    if fmt is not None and fmt != found:
+        raise UsageError(f"--format {fmt} does not match --output {path} (which writes {found})")
+    return found
+
+
+def write_result(
+    result: QueryResult, path: Path, *, fmt: str | None = None, force: bool = False
+) -> Path:
+    """Write the rows to path as CSV, JSON or Parquet (by extension); refuse to overwrite."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    kind = output_format(path, fmt)
+    if path.exists() and not force:
+        raise UsageError(f"--output {path} exists; pass --force to overwrite it")
+    if not path.parent.is_dir():
+        raise UsageError(f"--output {path}: folder {path.parent} does not exist")
+    with atomic_path(path) as tmp:
+        if kind == "parquet":
+            _distinct_columns(result, "--output .parquet")
+            columns = list(zip(*result.rows, strict=True)) or [()] * len(result.columns)
+            table = pa.table({c: list(v) for c, v in zip(result.columns, columns, strict=True)})
+            pq.write_table(table, tmp)
+        else:
+            Path(tmp).write_text(format_result(result, kind) + "\n", encoding="utf-8")
+    return path
+
+
+def query_to(
+    ws: Workspace, sql: str, *, fmt: str | None, output: Path | None, force: bool = False
+) -> str:
+    """What `pipeline query` prints: the rows, or a line saying where --output wrote them."""
+    if output is not None:
+        output_format(output, fmt)
+        if output.exists() and not force:
+            raise UsageError(f"--output {output} exists; pass --force to overwrite it")
+    result = run_query(ws, sql)
+    if output is None:
+        return format_result(result, fmt or "table")
+    write_result(result, output, fmt=fmt, force=force)
+    return f"wrote {len(result.rows)} row{'' if len(result.rows) == 1 else 's'} to {output}"

@@ -2,7 +2,7 @@
 
     results/runs.parquet          one row per evaluated run (key: run_id)
     results/metrics.parquet       long format, one figure per row (key: run_id, split)
-    results/predictions.parquet   one row per frame, task and condition (key: run_id, split)
+    results/predictions.parquet   one row per frame, head and condition (key: run_id, split)
     results/concept_topk.parquet  one row per frame, condition and rank (key: run_id, split)
     results/concepts.parquet      statements by concept-set id (key: set_id)
     results/clip_check.parquet    `pipeline clip check` AUROCs by attribute value
@@ -13,8 +13,8 @@ temporary file and a rename, so a re-evaluation never duplicates rows and reader
 half a file. Each file carries its schema version in the Parquet metadata; a file of another
 schema is refused rather than silently mixed. `connect` opens an in-memory DuckDB whose views
 (`runs`, `metrics`, `predictions`, `concept_topk`, `concepts`, `clip_check`,
-`metric_summary`) read these
-files, with file access outside results/ disabled and the configuration locked.
+`metric_summary`) read these files and `curves` every run's per-epoch metrics, with file
+access outside results/ disabled and the configuration locked.
 """
 
 from __future__ import annotations
@@ -34,10 +34,13 @@ from pipeline.core.workspace import LOCKS, Workspace, atomic_path, file_lock, re
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 RESULTS_DIR = "results"
 VERSION_KEY = b"pipeline.results.schema_version"
 KEY_SEPARATOR = "\x1f"
+# A training run's own files that the `curves` view reads (training.runs names them from here).
+RUN_CONFIG_FILE = "config.json"
+RUN_METRICS_FILE = "metrics.parquet"
 
 # Values of the `perturbation` column.
 CLEAN = "clean"
@@ -47,7 +50,7 @@ P2_RETRAIN = "p2_retrain"
 P3 = "p3"
 PGD = "pgd"
 PERTURBATIONS = (CLEAN, P1, P2, P2_RETRAIN, P3, PGD)
-# Values of the `task` and `metric` columns of `metrics`.
+# Values of the `head` and `metric` columns of `metrics`.
 CONCEPTS_TASK = "concepts"
 REGRESSION_METRICS = ("mae", "bias", "mean_error", "rmse")
 OVERLAP = "overlap"
@@ -68,7 +71,7 @@ RUNS_SCHEMA = pa.schema(
     [
         pa.field("run_id", pa.string(), nullable=False),
         pa.field("stage", pa.string(), nullable=False),
-        pa.field("task", pa.string()),
+        pa.field("train_task", pa.string()),
         pa.field("losses", pa.string()),
         pa.field("dataset", pa.string()),
         pa.field("embeddings", pa.string()),
@@ -83,7 +86,7 @@ RUNS_SCHEMA = pa.schema(
         pa.field("best_epoch", pa.int32()),
         pa.field("epochs", pa.int32()),
         pa.field("train_seconds", pa.float64()),
-        pa.field("split", pa.string()),
+        pa.field("eval_split", pa.string()),
         pa.field("eval_seconds", pa.float64()),
         pa.field("evaluated_at", pa.timestamp("us", tz="UTC")),
     ]
@@ -95,7 +98,7 @@ METRICS_SCHEMA = pa.schema(
         pa.field("perturbation", pa.string(), nullable=False),
         pa.field("level", pa.float64(), nullable=False),
         pa.field("draw", pa.int32(), nullable=False),
-        pa.field("task", pa.string(), nullable=False),
+        pa.field("head", pa.string(), nullable=False),
         pa.field("metric", pa.string(), nullable=False),
         pa.field("k", pa.int32()),
         pa.field("value", pa.float64()),
@@ -108,7 +111,7 @@ PREDICTIONS_SCHEMA = pa.schema(
         pa.field("split", pa.string(), nullable=False),
         *_CONDITION,
         *_FRAME,
-        pa.field("task", pa.string(), nullable=False),
+        pa.field("head", pa.string(), nullable=False),
         pa.field("target", pa.float32()),
         pa.field("prediction", pa.float32()),
     ]
@@ -197,7 +200,7 @@ TABLES = {
 # Mean, spread and range over P3's draws (one draw elsewhere): what the report reads.
 SUMMARY_VIEW = """
 create view metric_summary as
-select run_id, split, perturbation, level, task, metric, k,
+select run_id, split, perturbation, level, head, metric, k,
        avg(value) as value, coalesce(stddev_samp(value), 0) as std,
        min(value) as min, max(value) as max, count(*) as draws, min(n) as n
 from metrics
@@ -263,6 +266,9 @@ def _keys(table: pa.Table, columns: Sequence[str]) -> pa.Array:
 def conform(rows: pa.Table | list[dict], schema: pa.Schema) -> pa.Table:
     """Rows as a table of exactly the schema (columns in order, types cast)."""
     if isinstance(rows, list):
+        unknown = sorted({key for row in rows for key in row} - set(schema.names))
+        if unknown:
+            raise ValueError(f"rows have columns the schema lacks: {unknown}")
         return pa.Table.from_pylist(rows, schema=schema)
     missing = [f.name for f in schema if f.name not in rows.column_names]
     if missing:
@@ -318,6 +324,10 @@ def connect(ws: Workspace):
             con.register(f"_{name}_empty", spec.schema.empty_table())
             con.execute(f"create view {name} as select * from _{name}_empty")
     con.execute(SUMMARY_VIEW)
+    from pipeline.results.curves import curves_table
+
+    con.register("_curves", curves_table(ws))
+    con.execute("create view curves as select * from _curves")
     con.execute(f"set allowed_directories=[{_sql_text(str(folder) + os.sep)}]")
     con.execute("set enable_external_access=false")
     con.execute("set autoinstall_known_extensions=false")

@@ -21,7 +21,7 @@ def metric_rows(run_id: str, *, split: str = "test", scale: float = 1.0) -> list
         rows.append(
             {
                 **base,
-                "task": "angle",
+                "head": "angle",
                 "metric": "mae",
                 "k": None,
                 "value": scale * (2.0 + i),
@@ -31,7 +31,7 @@ def metric_rows(run_id: str, *, split: str = "test", scale: float = 1.0) -> list
         rows.append(
             {
                 **base,
-                "task": "distance",
+                "head": "distance",
                 "metric": "mae",
                 "k": None,
                 "value": scale * (5.0 + i),
@@ -42,7 +42,7 @@ def metric_rows(run_id: str, *, split: str = "test", scale: float = 1.0) -> list
             rows.append(
                 {
                     **base,
-                    "task": "concepts",
+                    "head": "concepts",
                     "metric": "overlap",
                     "k": 10,
                     "value": 1.0 - 0.1 * i,
@@ -56,14 +56,14 @@ def run_row(run_id: str, stage: str, *, losses: str | None = None, untrained: bo
     return {
         "run_id": run_id,
         "stage": stage,
-        "task": "multitask",
+        "train_task": "multitask",
         "losses": losses,
         "concepts": SET,
         "clip": "tiny",
         "clip_untrained": untrained,
         "parent_run": DCG if stage == "drive" else None,
         "seed": 0,
-        "split": "test",
+        "eval_split": "test",
     }
 
 

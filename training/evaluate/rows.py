@@ -31,7 +31,7 @@ def losses_of(saved: dict) -> str | None:
 
 
 def _concept_row(base: dict, metric: str, k: int, value: float, n: int) -> dict:
-    return {**base, "task": res.CONCEPTS_TASK, "metric": metric, "k": k, "value": value, "n": n}
+    return {**base, "head": res.CONCEPTS_TASK, "metric": metric, "k": k, "value": value, "n": n}
 
 
 def metric_rows_of(run_id: str, split: str, scored: Scored, clean: np.ndarray, keep, ks):
@@ -49,7 +49,7 @@ def metric_rows_of(run_id: str, split: str, scored: Scored, clean: np.ndarray, k
         figures = error_metrics(values, scored.predictions.target(task))
         n = figures.pop("n")
         rows += [
-            {**base, "task": task, "metric": m, "k": None, "value": v, "n": n}
+            {**base, "head": task, "metric": m, "k": None, "value": v, "n": n}
             for m, v in figures.items()
         ]
     concepts = scored.predictions.concepts
@@ -84,7 +84,7 @@ def prediction_table(run_id: str, split: str, scored: Scored) -> pa.Table:
         columns.update(
             segment_id=pa.array(p.segment_ids, pa.string()),
             frame_index=pa.array(np.asarray(p.frame_index, np.int32)),
-            task=pa.array([task] * n, pa.string()),
+            head=pa.array([task] * n, pa.string()),
             target=pa.array(p.target(task), pa.float32(), from_pandas=True),
             prediction=pa.array(values, pa.float32(), from_pandas=True),
         )
@@ -151,7 +151,7 @@ def run_row(ws: Workspace, run: LoadedRun, split: str, seconds: float) -> dict:
     return {
         "run_id": run.ref.id,
         "stage": saved.get("stage", ""),
-        "task": config.get("task"),
+        "train_task": config.get("task"),
         "losses": losses_of(saved),
         "dataset": inputs.dataset,
         "embeddings": inputs.embeddings,
@@ -166,7 +166,7 @@ def run_row(ws: Workspace, run: LoadedRun, split: str, seconds: float) -> dict:
         "best_epoch": extra.get("best_epoch"),
         "epochs": extra.get("epochs"),
         "train_seconds": _train_seconds(run.ref.path),
-        "split": split,
+        "eval_split": split,
         "eval_seconds": seconds,
         "evaluated_at": datetime.now(timezone.utc),
     }
@@ -178,6 +178,6 @@ def headline(rows: list[dict], k: int) -> dict[str, dict[str, float]]:
     for row in rows:
         if (row["metric"], row["k"]) in (("mae", None), (res.OVERLAP, k), (res.TEACHER_OVERLAP, k)):
             condition = res.condition_name(row["perturbation"], row["level"])
-            label = f"{row['task']} mae" if row["metric"] == "mae" else f"{row['metric']}@{k}"
+            label = f"{row['head']} mae" if row["metric"] == "mae" else f"{row['metric']}@{k}"
             summary.setdefault(condition, {}).setdefault(label, []).append(row["value"])
     return {c: {n: float(np.mean(v)) for n, v in f.items()} for c, f in summary.items()}

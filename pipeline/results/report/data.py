@@ -71,7 +71,7 @@ def run_label(run: dict) -> str:
     stage = STAGE_LABELS.get(run["stage"], run["stage"])
     ablation = ablation_label(run["losses"]) if run["stage"] == "drive" else ""
     name = f"{stage} {ablation}".strip()
-    return f"{name} ({run['task']}, {run['run_id'][:8]})"
+    return f"{name} ({run['train_task']}, {run['run_id'][:8]})"
 
 
 def stage_model(runs: list[dict], stage: str, losses: str | None = None) -> dict[str, str]:
@@ -79,7 +79,7 @@ def stage_model(runs: list[dict], stage: str, losses: str | None = None) -> dict
     chosen = [r for r in runs if r["stage"] == stage]
     if stage == "drive" and losses is not None:
         chosen = [r for r in chosen if r["losses"] == losses]
-    return {run["task"]: run["run_id"] for run in chosen}
+    return {run["train_task"]: run["run_id"] for run in chosen}
 
 
 class ReportData:
@@ -100,7 +100,7 @@ class ReportData:
                 f"evaluate --split {split}"
             )
         self.figures = {
-            (r["run_id"], r["perturbation"], r["level"], r["task"], r["metric"], r["k"]): Figure(
+            (r["run_id"], r["perturbation"], r["level"], r["head"], r["metric"], r["k"]): Figure(
                 r["value"], r["std"], r["draws"]
             )
             for r in rows

@@ -116,7 +116,7 @@ def prediction_rows(
     """(run, condition name, segment, frame, task) -> (target, prediction), NaN as None."""
     rows = records(
         ws,
-        "select run_id, condition, segment_id, frame_index, task, target, prediction "
+        "select run_id, condition, segment_id, frame_index, head, target, prediction "
         f"from predictions where split = ? and draw = 0 and {_sql_filter('run_id')} "
         f"and {_sql_filter('condition')} and {_sql_filter('segment_id')}",
         [split, runs, [c.name for c in conditions], list(segments)],
@@ -126,7 +126,7 @@ def prediction_rows(
         return None if value is None or np.isnan(value) else float(value)
 
     return {
-        (r["run_id"], r["condition"], r["segment_id"], r["frame_index"], r["task"]): (
+        (r["run_id"], r["condition"], r["segment_id"], r["frame_index"], r["head"]): (
             number(r["target"]),
             number(r["prediction"]),
         )

@@ -22,7 +22,7 @@ UNITS = {"angle": "deg", "distance": "m"}
 RUN_FIELDS = (
     ("run", "run_id"),
     ("stage", "stage"),
-    ("task", "task"),
+    ("task", "train_task"),
     ("losses", "losses"),
     ("preset", "preset"),
     ("CLIP", "clip"),
