@@ -44,3 +44,9 @@ class DependencyError(PipelineError):
     """A required system package or data file is missing."""
 
     exit_code = 7
+
+
+class ClusterError(PipelineError):
+    """The distributed engine is unreachable, or a node cannot see the workspace."""
+
+    exit_code = 9

@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -24,8 +23,8 @@ import pyarrow.parquet as pq
 from pipeline import dataset_format as fmt
 from pipeline.comma2k19.segment import SegmentRef
 from pipeline.datacard import config_dict, render_card, signal_stats
+from pipeline.distribute import LOCAL, Distributor, DistributorSpec, open_distributor
 from pipeline.errors import InputDataError, UsageError
-from pipeline.pools import run_in_pool
 from pipeline.prepare_segment import PrepareConfig, process_segment
 from pipeline.progress import progress_bar
 from pipeline.shards import assign_splits, write_split
@@ -44,6 +43,7 @@ PARTS_DIR = "parts"
 LISTING_REJECTS = "_listing_rejects.json"
 PART_INFO = "part.json"
 UNEXPECTED = "unexpected_error"
+TASK_FAILED = "task_failed"  # the engine lost the segment's worker on every try
 
 
 @dataclass
@@ -81,9 +81,26 @@ def run_segment(ref: SegmentRef, config: PrepareConfig, parts_dir: Path, threads
         if outcome.rows is not None:
             with atomic_path(parts_dir / f"{key}.parquet") as tmp:
                 pq.write_table(outcome.rows, tmp, compression="zstd")
-    summary.update(segment_id=ref.segment_id, route_id=ref.route_id, chunk=ref.chunk, key=key)
+    summary.update(_identity(ref))
     if summary["reason"] != UNEXPECTED:  # may not recur: a rerun tries it again
         write_json_atomic(parts_dir / f"{key}.json", summary)
+    return summary
+
+
+def _identity(ref: SegmentRef) -> dict:
+    return {
+        "segment_id": ref.segment_id,
+        "route_id": ref.route_id,
+        "chunk": ref.chunk,
+        "key": _segment_key(ref),
+    }
+
+
+def _record_lost(parts_dir: Path, ref: SegmentRef, error: str) -> dict:
+    """A segment whose worker died on every try: a recorded rejection with the engine's error."""
+    summary = {"reason": TASK_FAILED, "detail": error, **_identity(ref)}
+    write_json_atomic(parts_dir / f"{summary['key']}.json", summary)
+    log.warning("segment %s lost its worker on every try: %s", ref.segment_id, error)
     return summary
 
 
@@ -98,17 +115,36 @@ def _finished(parts_dir: Path, key: str) -> bool:
 
 
 def _process_all(
-    refs: list[SegmentRef], config: PrepareConfig, parts_dir: Path, workers: int
+    refs: list[SegmentRef],
+    config: PrepareConfig,
+    parts_dir: Path,
+    distributor: DistributorSpec,
+    workspace: Path,
 ) -> None:
     parts_dir.mkdir(parents=True, exist_ok=True)
     todo = [r for r in refs if not _finished(parts_dir, _segment_key(r))]
     if len(todo) < len(refs):
         log.info("resuming: %d of %d segments already done", len(refs) - len(todo), len(refs))
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    if not todo:
+        return
+    with open_distributor(distributor, workspace) as engine:
+        failed = _run_segments(engine, todo, len(refs), config, parts_dir)
+    if failed:
+        first = failed[0]
+        raise InputDataError(
+            f"{len(failed)} segment(s) failed unexpectedly, first {first['segment_id']}: "
+            f"{first['detail']}; finished segments are kept, rerun to retry the failed ones"
+        )
+
+
+def _run_segments(
+    engine: Distributor, todo: list[SegmentRef], total: int, config: PrepareConfig, parts: Path
+) -> list[dict]:
+    """Process the segments on the engine under a progress bar; returns the unexpected failures."""
     start, frames = time.monotonic(), 0
     failed: list[dict] = []
-    with progress_bar("prepare segments", len(refs)) as bar:
-        bar.update(0, completed=len(refs) - len(todo))
+    with progress_bar("prepare segments", total) as bar:
+        bar.update(0, completed=total - len(todo))
 
         def done(summary: dict) -> None:
             nonlocal frames
@@ -118,18 +154,12 @@ def _process_all(
             rate = frames / max(time.monotonic() - start, 1e-9)
             bar.update(0, advance=1, rate=f"{rate:.0f} frames/s")
 
-        if workers == 1:
-            for ref in todo:
-                done(run_segment(ref, config, parts_dir, threads))
-        else:
-            jobs = [(ref, config, parts_dir, threads) for ref in todo]
-            run_in_pool(run_segment, jobs, workers=workers, on_result=done)
-    if failed:
-        first = failed[0]
-        raise InputDataError(
-            f"{len(failed)} segment(s) failed unexpectedly, first {first['segment_id']}: "
-            f"{first['detail']}; finished segments are kept, rerun to retry the failed ones"
-        )
+        def lost(job: tuple, error: str) -> None:
+            done(_record_lost(parts, job[0], error))
+
+        jobs = [(ref, config, parts, engine.threads) for ref in todo]
+        engine.map(run_segment, jobs, on_result=done, on_failure=lost)
+    return failed
 
 
 def _load_summaries(parts_dirs: list[Path]) -> tuple[list[dict], list[dict]]:
@@ -216,10 +246,10 @@ def _finalize(
     return info
 
 
-def _check_run_options(config: PrepareConfig, workers: int, num_shards: int, index: int) -> None:
-    problems = config.problems()
-    if workers < 1:
-        problems.append(f"--workers must be >= 1, got {workers}")
+def _check_run_options(
+    config: PrepareConfig, distributor: DistributorSpec, num_shards: int, index: int
+) -> None:
+    problems = config.problems() + distributor.problems()
     if num_shards < 1 or not 0 <= index < num_shards:
         problems.append(f"--shard-index must be in [0, --num-shards), got {index} of {num_shards}")
     if problems:
@@ -254,9 +284,16 @@ def prepare(
     num_shards: int = 1,
     shard_index: int = 0,
     name: str | None = None,
+    distributor: str = LOCAL,
+    ray_address: str | None = None,
 ) -> PrepareResult:
-    """Prepare a dataset (or, with num_shards > 1, this machine's part of one)."""
-    _check_run_options(config, workers, num_shards, shard_index)
+    """Prepare a dataset (or, with num_shards > 1, this machine's part of one).
+
+    distributor: `local` (a pool of `workers` processes) or `ray` (one task per segment on
+    the cluster at ray_address, else $RAY_ADDRESS, else a local instance of `workers` CPUs).
+    """
+    engine = DistributorSpec(kind=distributor, workers=workers, address=ray_address)
+    _check_run_options(config, engine, num_shards, shard_index)
     if name is not None:
         check_name(name)
     resolved = resolve_source(ws, source)
@@ -276,7 +313,7 @@ def prepare(
         schema_version=fmt.SCHEMA_VERSION,
     ) as (staging, manifest):
         parts = staging / PARTS_DIR
-        _process_all(refs, config, parts, workers)
+        _process_all(refs, config, parts, engine, ws.root)
         listing = [r.__dict__ for r in resolved.rejections]
         write_json_atomic(parts / LISTING_REJECTS, listing if shard_index == 0 else [])
         manifest.extra = {"source": resolved.description}

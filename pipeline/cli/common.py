@@ -9,6 +9,7 @@ from typing import Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from pipeline.errors import PipelineError
 from pipeline.workspace import Workspace
@@ -23,6 +24,18 @@ out_console = Console()
 def workspace_of(ctx: typer.Context) -> Workspace:
     """The workspace chosen by the global --workspace option."""
     return ctx.find_root().obj
+
+
+def distributor_option() -> Any:
+    """--distributor, shared by the stages that can run on a cluster."""
+    return typer.Option("local", help="local (process pool) | ray (a Ray cluster, see README).")
+
+
+def ray_address_option() -> Any:
+    """--ray-address, shared by the stages that can run on a cluster."""
+    return typer.Option(
+        None, help="Ray cluster HOST:PORT [$RAY_ADDRESS, else a local instance for the run]."
+    )
 
 
 def parse_list(text: str, convert: Callable[[str], Any], option: str) -> list:
@@ -42,7 +55,7 @@ def os_error_message(exc: OSError) -> str:
 
 def _fail(message: str, code: int) -> typer.Exit:
     logging.getLogger("pipeline").debug("error detail", exc_info=True)
-    err_console.print(f"[red]error:[/red] {message}", highlight=False, soft_wrap=True)
+    err_console.print(f"[red]error:[/red] {escape(message)}", highlight=False, soft_wrap=True)
     return typer.Exit(code)
 
 

@@ -7,7 +7,14 @@ from pathlib import Path
 import typer
 
 from pipeline.cli import app
-from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
+from pipeline.cli.common import (
+    distributor_option,
+    handles_errors,
+    out_console,
+    parse_list,
+    ray_address_option,
+    workspace_of,
+)
 from pipeline.prepare import PrepareResult, merge_parts, prepare
 from pipeline.prepare_segment import PrepareConfig
 from pipeline.sources import SourceSpec
@@ -55,7 +62,9 @@ def prepare_command(
     split_by: str = typer.Option(DEFAULTS.split_by, help="route | segment (DCG)."),
     split: str = typer.Option("0.85,0.05,0.10", help="train,validation,test shares."),
     split_seed: int = typer.Option(DEFAULTS.split_seed, help="Seed of the split."),
-    workers: int = typer.Option(1, help="Worker processes over segments."),
+    workers: int = typer.Option(1, help="Worker processes over segments (CPUs of a local Ray)."),
+    distributor: str = distributor_option(),
+    ray_address: str | None = ray_address_option(),
     num_shards: int = typer.Option(1, help="Prepare only part i of N (see prepare-merge)."),
     shard_index: int = typer.Option(0, help="Which part (0-based) with --num-shards."),
     name: str | None = typer.Option(None, help="Alias for the dataset."),
@@ -97,6 +106,8 @@ def prepare_command(
         num_shards=num_shards,
         shard_index=shard_index,
         name=name,
+        distributor=distributor,
+        ray_address=ray_address,
     )
     _print_result(result)
 

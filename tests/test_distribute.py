@@ -1,0 +1,169 @@
+"""`--distributor ray` on a local Ray instance (2 CPUs, loopback, no dashboard), started once.
+
+The same artefacts as a local run, byte for byte; a worker killed mid-segment is retried; a
+segment whose worker dies on every try is a recorded rejection; a missing package, an
+unreachable address and a node that cannot see the workspace are one-line errors.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from pipeline import dataset_format as fmt
+from pipeline import prepare as prepare_module
+from pipeline import ray_engine
+from pipeline.cli import app
+from pipeline.comma2k19.segment import discover_dir
+from pipeline.errors import ClusterError
+from pipeline.prepare import TASK_FAILED, prepare, run_segment
+from pipeline.prepare_segment import PrepareConfig, process_segment
+from pipeline.sources import SourceSpec
+from pipeline.workspace import Workspace
+
+SMALL = PrepareConfig(
+    segment_steps=16, min_steps=4, max_no_lead_share=1.0, split_fractions=(0.5, 0.25, 0.25)
+)
+CRASH_MARKER = "_crashed"
+runner = CliRunner()
+
+
+@pytest.fixture(scope="session")
+def ray_instance():
+    """One local Ray instance for the session: 2 CPUs, loopback only, dashboard off."""
+    ray = ray_engine.load_ray(local=True)
+    ray.init(
+        address="local",
+        num_cpus=2,
+        include_dashboard=False,
+        _node_ip_address=ray_engine.LOOPBACK,
+        logging_level="WARNING",
+    )
+    yield ray
+    ray.shutdown()
+
+
+def _prepare(ws: Workspace, tree: Path, **kw):
+    return prepare(ws, source=SourceSpec(kind="dir", path=tree), config=SMALL, **kw)
+
+
+def _shard_bytes(path: Path) -> dict[str, bytes]:
+    return {
+        p.relative_to(path).as_posix(): p.read_bytes()
+        for s in fmt.SPLITS
+        for p in fmt.split_shards(path, s)
+    }
+
+
+def crash_first_try(ref, config, parts_dir: Path, threads: int) -> dict:
+    """run_segment, except that the first segment to start kills its worker mid-segment."""
+    try:
+        fd = os.open(parts_dir / CRASH_MARKER, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return run_segment(ref, config, parts_dir, threads)
+    os.write(fd, ref.segment_id.encode())
+    os.close(fd)
+    process_segment(ref, config, threads)  # decode, then die before the part is written
+    os._exit(1)
+
+
+def crash_always(victim: str, ref, config, parts_dir: Path, threads: int) -> dict:
+    """run_segment, except that the victim segment kills its worker on every try."""
+    if ref.segment_id == victim:
+        os._exit(1)
+    return run_segment(ref, config, parts_dir, threads)
+
+
+def not_mounted(token_file: str, token: str, node_id: str) -> str:
+    """A probe as it runs on a node whose filesystem lacks the workspace."""
+    raise FileNotFoundError(2, "No such file or directory", token_file)
+
+
+@pytest.fixture(scope="module")
+def local_pool_run(raw_tree, tmp_path_factory):
+    ws = Workspace(tmp_path_factory.mktemp("local"))
+    return _prepare(ws, raw_tree, workers=2)
+
+
+def test_prepare_on_ray_matches_the_local_pool(ray_instance, raw_tree, local_pool_run, tmp_path):
+    result = _prepare(Workspace(tmp_path), raw_tree, workers=2, distributor="ray")
+    assert result.dataset_id == local_pool_run.dataset_id
+    shards = _shard_bytes(result.path)
+    assert shards and shards == _shard_bytes(local_pool_run.path)
+    assert (result.path / fmt.SEGMENTS).read_bytes() == (
+        local_pool_run.path / fmt.SEGMENTS
+    ).read_bytes()
+
+
+def test_a_worker_killed_mid_segment_is_retried(
+    ray_instance, raw_tree, local_pool_run, tmp_path, monkeypatch
+):
+    monkeypatch.setattr(prepare_module, "run_segment", crash_first_try)
+    ws = Workspace(tmp_path)
+    result = _prepare(ws, raw_tree, distributor="ray")
+    crashed = list((ws.root).rglob(CRASH_MARKER))
+    assert result.dataset_id == local_pool_run.dataset_id
+    assert _shard_bytes(result.path) == _shard_bytes(local_pool_run.path)
+    assert TASK_FAILED not in result.rejected
+    assert not crashed  # the staging folder (and the marker in it) is gone: the run finished
+
+
+def test_a_segment_lost_on_every_try_is_a_recorded_rejection(
+    ray_instance, raw_tree, tmp_path, monkeypatch
+):
+    victim = discover_dir(raw_tree)[0].segment_id
+    monkeypatch.setattr(prepare_module, "run_segment", functools.partial(crash_always, victim))
+    result = _prepare(Workspace(tmp_path), raw_tree, distributor="ray")
+    assert result.rejected.get(TASK_FAILED) == 1
+    rows = pq.read_table(result.path / fmt.REJECTS).to_pylist()
+    assert [(r["segment_id"], r["reason"]) for r in rows] == [(victim, TASK_FAILED)]
+    assert "Worker" in rows[0]["detail"] or "died" in rows[0]["detail"]
+
+
+def test_a_node_that_cannot_see_the_workspace_is_an_error(ray_instance, tmp_path, monkeypatch):
+    monkeypatch.setattr(ray_engine, "_probe", not_mounted)
+    with pytest.raises(ClusterError, match="cannot read and write the workspace"):
+        ray_engine.check_workspace(ray_instance, tmp_path)
+    assert not list(tmp_path.iterdir())  # no probe files left behind
+
+
+def test_ray_missing_is_a_one_line_error_naming_the_extra(raw_tree, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if the package were not installed
+    args = ["--workspace", str(tmp_path), "prepare", "--source", "dir", "--path", str(raw_tree)]
+    result = runner.invoke(app, [*args, "--distributor", "ray"])
+    assert result.exit_code == 7, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and "pip install -e '.[ray]'" in lines[0]
+
+
+def test_bad_distributor_options_are_usage_errors(raw_tree, tmp_path):
+    args = ["--workspace", str(tmp_path), "prepare", "--source", "dir", "--path", str(raw_tree)]
+    result = runner.invoke(app, [*args, "--distributor", "spark"])
+    assert result.exit_code == 2 and "--distributor must be one of local, ray" in result.output
+    result = runner.invoke(app, [*args, "--ray-address", "127.0.0.1:1"])
+    assert result.exit_code == 2 and "--ray-address needs --distributor ray" in result.output
+
+
+def test_an_unreachable_address_fails_fast_in_one_line(raw_tree, tmp_path):
+    with socket.socket() as probe:  # a loopback port nothing listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    command = [sys.executable, "-c", "from pipeline.cli import main; main()"]
+    command += ["--workspace", str(tmp_path), "prepare"]
+    command += ["--source", "dir", "--path", str(raw_tree), "--distributor", "ray"]
+    env = {**os.environ, "RAY_ADDRESS": f"127.0.0.1:{port}"}
+    started = time.monotonic()
+    done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == ClusterError.exit_code, done.stderr
+    assert time.monotonic() - started < 60
+    errors = [line for line in done.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and f"127.0.0.1:{port}" in errors[0], done.stderr
