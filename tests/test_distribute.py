@@ -19,16 +19,16 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from pipeline import dataset_format as fmt
-from pipeline import prepare as prepare_module
-from pipeline import ray_engine
-from pipeline.cli import app
+from pipeline.cli.app import app
 from pipeline.comma2k19.segment import discover_dir
-from pipeline.errors import ClusterError
-from pipeline.prepare import TASK_FAILED, prepare, run_segment
-from pipeline.prepare_segment import PrepareConfig, process_segment
-from pipeline.sources import SourceSpec
-from pipeline.workspace import Workspace
+from pipeline.core import ray_engine
+from pipeline.core.errors import ClusterError
+from pipeline.core.workspace import Workspace
+from pipeline.prepare import format as fmt
+from pipeline.prepare import stage as prepare_module
+from pipeline.prepare.segment import PrepareConfig, process_segment
+from pipeline.prepare.sources import SourceSpec
+from pipeline.prepare.stage import TASK_FAILED, prepare, run_segment
 
 SMALL = PrepareConfig(
     segment_steps=16, min_steps=4, max_no_lead_share=1.0, split_fractions=(0.5, 0.25, 0.25)

@@ -11,8 +11,8 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from pipeline.errors import PipelineError
-from pipeline.workspace import Workspace
+from pipeline.core.errors import PipelineError
+from pipeline.core.workspace import Workspace
 
 OS_ERROR_EXIT = 8
 INTERRUPTED_EXIT = 130  # what shells report for a Ctrl-C

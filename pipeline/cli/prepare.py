@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from pipeline.cli import app
+from pipeline.cli.app import app
 from pipeline.cli.common import (
     distributor_option,
     handles_errors,
@@ -15,9 +15,9 @@ from pipeline.cli.common import (
     ray_address_option,
     workspace_of,
 )
-from pipeline.prepare import PrepareResult, merge_parts, prepare
-from pipeline.prepare_segment import PrepareConfig
-from pipeline.sources import SourceSpec
+from pipeline.prepare.segment import PrepareConfig
+from pipeline.prepare.sources import SourceSpec
+from pipeline.prepare.stage import PrepareResult, merge_parts, prepare
 
 DEFAULTS = PrepareConfig()
 
