@@ -24,11 +24,14 @@ from pipeline.comma2k19.segment import discover_dir
 from pipeline.core import ray_engine
 from pipeline.core.errors import ClusterError
 from pipeline.core.workspace import Workspace
+from pipeline.embed import work
+from pipeline.embed.stage import embed
 from pipeline.prepare import format as fmt
 from pipeline.prepare import stage as prepare_module
 from pipeline.prepare.segment import PrepareConfig, process_segment
 from pipeline.prepare.sources import SourceSpec
 from pipeline.prepare.stage import TASK_FAILED, prepare, run_segment
+from tests.dataset_factory import make_dataset
 
 SMALL = PrepareConfig(
     segment_steps=16, min_steps=4, max_no_lead_share=1.0, split_fractions=(0.5, 0.25, 0.25)
@@ -102,6 +105,31 @@ def test_prepare_on_ray_matches_the_local_pool(ray_instance, raw_tree, local_poo
     assert (result.path / fmt.SEGMENTS).read_bytes() == (
         local_pool_run.path / fmt.SEGMENTS
     ).read_bytes()
+
+
+def _cache_bytes(ws: Workspace, image_id: str) -> dict[str, bytes]:
+    folder = ws.path("embeddings", image_id)
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.suffix in (".npy", ".parquet")
+    }
+
+
+def test_embed_on_ray_gives_byte_identical_arrays(ray_instance, tmp_path, monkeypatch):
+    monkeypatch.setattr(work, "BATCHES_PER_ITEM", 2)  # several row ranges per shard
+    caches = {}
+    for engine in ("local", "ray"):
+        ws = Workspace(tmp_path / engine)
+        make_dataset(ws, frames_per_split={"train": 9, "test": 5}, corrupt_jpeg_rows=[("train", 6)])
+        result = embed(
+            ws, clip="tiny", concepts=[], noise=(0.05,), batch_size=2, distributor=engine
+        )
+        caches[engine] = (result.image_id, _cache_bytes(ws, result.image_id))
+    assert caches["ray"][0] == caches["local"][0]
+    files = caches["local"][1]
+    assert "image/train-noise0.05.npy" in files and "index/train.parquet" in files
+    assert caches["ray"][1] == files
 
 
 def test_a_worker_killed_mid_segment_is_retried(

@@ -19,6 +19,7 @@ from pipeline.clip.models import load_clip
 from pipeline.core.errors import InputDataError, PipelineError
 from pipeline.core.workspace import Workspace
 from pipeline.embed import stage as embed_module
+from pipeline.embed import work as embed_work
 from pipeline.embed.stage import (
     JPEG_UNDECODABLE,
     FrameDataset,
@@ -172,13 +173,13 @@ def test_normalising_on_the_device_matches_normalising_in_the_workers(built, tmp
     ws, dataset_id, image_id = built
     other = Workspace(tmp_path)
     make_dataset(other, frames_per_split=FRAMES, corrupt_jpeg_rows=CORRUPT)
-    rings, allocate = [], embed_module.allocate_ring
+    rings, allocate = [], embed_work.allocate_ring  # each worker's Embedder allocates its rings
 
     def raw_ring(**kwargs):
         rings.append(allocate(**{**kwargs, "standardised": False}))
         return rings[-1]
 
-    monkeypatch.setattr(embed_module, "allocate_ring", raw_ring)
+    monkeypatch.setattr(embed_work, "allocate_ring", raw_ring)
     again = embed_images(other, dataset_id, load_clip("tiny"), SIGMAS, batch_size=4, workers=1)
     assert rings and all(r.clean.dtype == torch.uint8 for r in rings)
     for split in FRAMES:

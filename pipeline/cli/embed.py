@@ -7,7 +7,13 @@ from pathlib import Path
 import typer
 
 from pipeline.cli.app import app
-from pipeline.cli.common import handles_errors, out_console, workspace_of
+from pipeline.cli.common import (
+    distributor_option,
+    handles_errors,
+    out_console,
+    ray_address_option,
+    workspace_of,
+)
 from pipeline.embed.stage import (
     DEFAULT_BATCH,
     DEFAULT_CLIP,
@@ -54,6 +60,11 @@ def embed_command(
     ),
     device: str = typer.Option("auto", help="auto | cpu | cuda."),
     name: str | None = typer.Option(None, help="Alias for the image embeddings."),
+    distributor: str = distributor_option(),
+    ray_address: str | None = ray_address_option(),
+    ray_cpus_per_actor: float = typer.Option(
+        1.0, help="Ray: CPUs per model actor when there is no GPU for each."
+    ),
 ) -> None:
     """CLIP embeddings of every frame (clean and noisy) and of each concept set, cached."""
     result = embed(
@@ -67,5 +78,8 @@ def embed_command(
         workers=workers,
         device=device,
         name=name,
+        distributor=distributor,
+        ray_address=ray_address,
+        ray_cpus_per_actor=ray_cpus_per_actor,
     )
     _print_result(result)

@@ -21,7 +21,6 @@ a zero vector. Interrupted runs resume per dataset shard from the staging folder
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import logging
@@ -49,6 +48,13 @@ from pipeline.clip.models import (
     load_clip,
     resolve_clip,
 )
+from pipeline.core.distribute import (
+    LOCAL,
+    Distributor,
+    DistributorSpec,
+    check_spec,
+    open_distributor,
+)
 from pipeline.core.errors import InputDataError, NotFoundError, UsageError
 from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import (
@@ -60,11 +66,13 @@ from pipeline.core.workspace import (
     reading,
     write_json_atomic,
 )
-from pipeline.embed.loader import FrameRing, allocate_ring, frame_batches, ring_slots
+from pipeline.embed.loader import FrameRing, frame_batches
 from pipeline.prepare import format as fmt
 
 if TYPE_CHECKING:
     import torch
+
+    from pipeline.embed.work import EmbedderSetup
 
 log = logging.getLogger(__name__)
 
@@ -232,12 +240,24 @@ class FrameDataset:
         return torch.stack(out)
 
 
-def _load_shard(path: Path) -> pa.Table:
+def _load_shard(path: Path, span: tuple[int, int] | None = None) -> pa.Table:
+    """A shard's embedding columns, all rows or rows [start, stop) (reading only their groups)."""
     with reading(path):
         missing = sorted(set(SHARD_COLUMNS) - set(pq.read_schema(path).names))
         if missing:
             raise InputDataError(f"{path}: not a dataset shard (no {', '.join(missing)} column)")
-        return pq.read_table(path, columns=list(SHARD_COLUMNS))
+        if span is None:
+            return pq.read_table(path, columns=list(SHARD_COLUMNS))
+        file = pq.ParquetFile(path)
+        groups, first, row = [], None, 0
+        for group in range(file.num_row_groups):
+            size = file.metadata.row_group(group).num_rows
+            if row < span[1] and row + size > span[0]:
+                groups.append(group)
+                first = row if first is None else first
+            row += size
+        table = file.read_row_groups(groups, columns=list(SHARD_COLUMNS))
+        return table.slice(span[0] - (first or 0), span[1] - span[0])
 
 
 def _shard_rows(path: Path) -> int:
@@ -301,11 +321,15 @@ def _embed_shard(
     ring: FrameRing,
     workers: int,
     advance,
+    span: tuple[int, int] | None = None,
 ) -> dict[int, str]:
-    """Embed one shard into rows offset.. of the arrays; returns invalid local rows -> reason."""
+    """Embed one shard (or its rows span) into rows offset.. of the arrays.
+
+    Returns the invalid rows (numbered within the shard) and their reasons.
+    """
     import torch
 
-    table = _load_shard(shard)
+    table = _load_shard(shard, span)
     dataset = FrameDataset(
         table.column("image").combine_chunks(),
         table.column("segment_id").to_pylist(),
@@ -316,7 +340,7 @@ def _embed_shard(
     batches = frame_batches(dataset, ring, workers=workers)
     keys = (None, *sigmas)
     invalid: dict[int, str] = {}
-    start = 0
+    start = span[0] if span else 0
     with torch.inference_mode():
         for item in batches:
             embeddings = _encode_batch(clip, ring, item, sigmas).numpy().astype(DTYPE)
@@ -352,51 +376,56 @@ def _write_index(staging: Path, dataset: Path, split: str, invalid: dict[int, st
 
 
 def _embed_split(
-    clip: ClipModel,
+    engine: Distributor,
+    setup: EmbedderSetup,
     staging: Path,
     dataset: Path,
     split: str,
     sigmas: Sequence[float],
+    dim: int,
     batch_size: int,
-    workers: int,
 ) -> dict:
-    """Embed one split shard by shard, skipping shards an earlier, interrupted run finished."""
+    """Embed one split in batch-aligned row ranges, skipping those an interrupted run finished."""
+    from pipeline.embed import work  # work imports this module for the per-range code
+
     shards = fmt.split_shards(dataset, split)
     sizes = [_shard_rows(shard) for shard in shards]
     rows = sum(sizes)
-    arrays = _open_arrays(staging, split, rows, clip.source.model_cfg["embed_dim"], sigmas)
+    _open_arrays(staging, split, rows, dim, sigmas)  # the workers write their rows into these
     progress = staging / PROGRESS_DIR
     progress.mkdir(exist_ok=True)
-    invalid: dict[int, str] = {}
-    ring = allocate_ring(
-        slots=ring_slots(workers),
-        batch_size=max(1, min(batch_size, rows)),
-        sigmas=len(sigmas),
-        preprocess=clip.preprocess,
-        standardised=clip.device.type == "cpu",
-    )
+    batch = max(1, min(batch_size, rows))
+    chunks = work.plan_chunks(split, shards, sizes, batch)
+    todo = [c for c in chunks if not (progress / c.marker).is_file()]
+    if len(todo) < len(chunks):
+        log.info(
+            "%s: %d of %d row ranges done by an earlier run",
+            split,
+            len(chunks) - len(todo),
+            len(chunks),
+        )
     started, computed = time.perf_counter(), 0
     with progress_bar(f"embed {split}", rows) as bar:
-        offset = 0
-        for index, (shard, size) in enumerate(zip(shards, sizes, strict=True)):
-            marker = progress / f"{split}-{index:05d}.json"
-            if marker.is_file():
-                with reading(marker):
-                    done = json.loads(marker.read_text())
-                log.info("%s: shard %d was embedded by an earlier run", split, index)
-            else:
-                advance = functools.partial(bar.advance, 0)
-                found = _embed_shard(clip, shard, arrays, offset, sigmas, ring, workers, advance)
-                done = {"rows": size, "invalid": {str(k): v for k, v in found.items()}}
-                write_json_atomic(marker, done)
-                computed += size
-            if done["rows"] != size:
-                raise InputDataError(f"{shard} changed while it was being embedded; rerun")
-            invalid.update({offset + int(k): v for k, v in done["invalid"].items()})
-            bar.update(0, completed=offset + size)
-            offset += size
-        elapsed = time.perf_counter() - started
-        bar.update(0, rate=f"{computed / elapsed:.0f} frames/s" if computed else "")
+        bar.update(0, completed=rows - sum(c.rows for c in todo))
+
+        def done(record: dict) -> None:
+            nonlocal computed
+            write_json_atomic(progress / record.pop("marker"), record)
+            computed += record["rows"]
+            elapsed = time.perf_counter() - started
+            bar.update(0, advance=record["rows"], rate=f"{computed / elapsed:.0f} frames/s")
+
+        jobs = [(staging, chunk, sigmas, batch) for chunk in todo]
+        engine.map_actors(
+            setup, work.embed_chunk, jobs, on_result=done, accelerator=setup.device != "cpu"
+        )
+    invalid: dict[int, str] = {}
+    for chunk in chunks:
+        with reading(progress / chunk.marker):
+            record = json.loads((progress / chunk.marker).read_text())
+        if record["rows"] != chunk.rows:
+            raise InputDataError(f"{chunk.shard} changed while it was being embedded; rerun")
+        invalid.update({chunk.offset + int(k): v for k, v in record["invalid"].items()})
     _write_index(staging, dataset, split, invalid)
     if invalid:
         log.warning("%s: %d frames could not be decoded (valid=false)", split, len(invalid))
@@ -411,8 +440,14 @@ def embed_images(
     *,
     batch_size: int = DEFAULT_BATCH,
     workers: int | None = None,
+    distributor: DistributorSpec | None = None,
+    device: str | None = None,
 ) -> str:
-    """Compute and publish the image cache of a dataset (resuming a staged run); returns its id."""
+    """Compute and publish the image cache of a dataset (resuming a staged run); returns its id.
+
+    distributor: where the row ranges run (default: here, with `clip`); a remote worker loads
+    its own copy of the model on `device` (default: clip's device).
+    """
     sigmas = normalise_sigmas(sigmas)
     artefact = image_cache_id(dataset_id, clip.source, sigmas)
     if ws.exists(KIND, artefact):
@@ -428,11 +463,15 @@ def embed_images(
         parameters=_image_params(clip.source, sigmas),
         schema_version=SCHEMA_VERSION,
     ) as (staging, manifest):
-        workers = loader_workers(workers, clip.device)
-        counts = {
-            split: _embed_split(clip, staging, dataset, split, sigmas, batch_size, workers)
-            for split in splits
-        }
+        from pipeline.embed.work import EmbedderSetup
+
+        setup = EmbedderSetup(clip.source, device or str(clip.device), ws.root, workers, clip)
+        dim = clip.source.model_cfg["embed_dim"]
+        with open_distributor(distributor or DistributorSpec(), ws.root) as engine:
+            counts = {
+                split: _embed_split(engine, setup, staging, dataset, split, sigmas, dim, batch_size)
+                for split in splits
+            }
         shutil.rmtree(staging / PROGRESS_DIR, ignore_errors=True)
         manifest.extra = {
             **_model_extra(clip),
@@ -524,13 +563,21 @@ def embed(
     workers: int | None = None,
     device: str = "auto",
     name: str | None = None,
+    distributor: str = LOCAL,
+    ray_address: str | None = None,
+    ray_cpus_per_actor: float = 1.0,
 ) -> EmbedResult:
     """Embed a dataset's frames (clean and noisy) and concept sets; cached pieces are reused.
 
     concepts=None embeds every registered concept set. The model is built only when something
-    is missing, so a repeat with the same arguments does no model work.
+    is missing, so a repeat with the same arguments does no model work. distributor `ray`
+    embeds the row ranges on one actor per GPU (or per ray_cpus_per_actor CPUs) of a cluster.
     """
     _check_options(batch_size, workers)
+    engine = DistributorSpec(
+        kind=distributor, workers=None, address=ray_address, cpus_per_actor=ray_cpus_per_actor
+    )
+    check_spec(engine)
     if name is not None:
         check_name(name)
     sigmas = normalise_sigmas(noise)
@@ -551,7 +598,16 @@ def embed(
             embed_statements(ws, sid, statements[sid], model)
             computed.append(tid)
         if not ws.exists(KIND, image_id):
-            embed_images(ws, dataset_id, model, sigmas, batch_size=batch_size, workers=workers)
+            embed_images(
+                ws,
+                dataset_id,
+                model,
+                sigmas,
+                batch_size=batch_size,
+                workers=workers,
+                distributor=engine,
+                device=device,
+            )
             computed.append(image_id)
     else:
         log.info("cache hit: embeddings %s", image_id)
