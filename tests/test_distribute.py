@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import functools
 import os
+import shutil
 import socket
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -31,7 +33,10 @@ from pipeline.prepare import stage as prepare_module
 from pipeline.prepare.segment import PrepareConfig, process_segment
 from pipeline.prepare.sources import SourceSpec
 from pipeline.prepare.stage import TASK_FAILED, prepare, run_segment
+from pipeline.results import tables as res
 from tests.dataset_factory import make_dataset
+from tests.test_evaluate import _session_toy
+from training.evaluate.stage import EvalGrid, evaluate
 
 SMALL = PrepareConfig(
     segment_steps=16, min_steps=4, max_no_lead_share=1.0, split_fractions=(0.5, 0.25, 0.25)
@@ -130,6 +135,27 @@ def test_embed_on_ray_gives_byte_identical_arrays(ray_instance, tmp_path, monkey
     files = caches["local"][1]
     assert "image/train-noise0.05.npy" in files and "index/train.parquet" in files
     assert caches["ray"][1] == files
+
+
+def _figures(ws: Workspace) -> list[tuple]:
+    rows = pq.read_table(res.table_path(ws, "metrics")).to_pylist()
+    keys = ("perturbation", "level", "draw", "task", "metric", "k", "value", "n")
+    return sorted(tuple(r[k] for k in keys) for r in rows)
+
+
+def test_p3_draws_and_p2_retrains_on_ray_match_a_local_evaluation(ray_instance, tmp_path):
+    toy = _session_toy()
+    grid = EvalGrid(p1=(), p2=(0.15,), p2_mode="retrain", p3=(0.02,), p3_draws=2, pgd=False)
+    figures = {}
+    for engine in ("local", "ray"):
+        shutil.copytree(toy.ws.root, tmp_path / engine)
+        ws = Workspace(tmp_path / engine)
+        evaluate(ws, runs=[toy.dcg], grid=replace(grid, ks=(5,)), distributor=engine)
+        figures[engine] = _figures(ws)
+    perturbations = {row[0] for row in figures["local"]}
+    assert perturbations == {"clean", "p2_retrain", "p3"}
+    assert {row[2] for row in figures["local"] if row[0] == "p3"} == {0, 1}
+    assert figures["ray"] == figures["local"]
 
 
 def test_a_worker_killed_mid_segment_is_retried(

@@ -5,7 +5,14 @@ from __future__ import annotations
 import typer
 
 from pipeline.cli.app import app
-from pipeline.cli.common import handles_errors, out_console, parse_list, workspace_of
+from pipeline.cli.common import (
+    distributor_option,
+    handles_errors,
+    out_console,
+    parse_list,
+    ray_address_option,
+    workspace_of,
+)
 from pipeline.core.errors import UsageError
 
 LEVELS = "comma-separated or 'none' to skip (default: the paper's"
@@ -57,6 +64,11 @@ def evaluate_command(
     seed: int = typer.Option(0, help="Seed of the P3 draws and the PGD start."),
     device: str = typer.Option("cpu", help="auto | cpu | cuda."),
     batch_size: int = typer.Option(4, help="Segments per batch."),
+    workers: int = typer.Option(
+        1, help="Processes for the P2 retrains (CPUs of a local Ray instance)."
+    ),
+    distributor: str = distributor_option(),
+    ray_address: str | None = ray_address_option(),
 ) -> None:
     """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet."""
     from training.evaluate.stage import EvalGrid, evaluate
@@ -73,7 +85,15 @@ def evaluate_command(
     }
     grid = EvalGrid(pgd=pgd, seed=seed, **{n: v for n, v in given.items() if v is not None})
     found = evaluate(
-        workspace_of(ctx), runs=run, split=split, grid=grid, device=device, batch_size=batch_size
+        workspace_of(ctx),
+        runs=run,
+        split=split,
+        grid=grid,
+        device=device,
+        batch_size=batch_size,
+        workers=workers,
+        distributor=distributor,
+        ray_address=ray_address,
     )
     for result in found:
         untrained = " (clip_untrained: true)" if result.clip_untrained else ""

@@ -32,6 +32,14 @@ import torch
 from concept_sets.layout import KIND as CONCEPTS_KIND
 from concept_sets.registry import load_set
 from pipeline.clip.models import resolve_device
+from pipeline.core.distribute import (
+    LOCAL,
+    Distributor,
+    DistributorSpec,
+    LocalDistributor,
+    check_spec,
+    open_distributor,
+)
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import Workspace, reading
@@ -40,7 +48,8 @@ from pipeline.results import tables as res
 from training import runs as run_layout
 from training.data import SplitData
 from training.dcg.config import config_from_dict
-from training.dcg.train import TrainedModel, load_data, load_trained, read_saved, train_dcg
+from training.dcg.train import TrainedModel, load_data, load_trained, read_saved
+from training.evaluate import tasks
 from training.evaluate.metrics import check_k, error_metrics, mean_overlap, topk_indices
 from training.evaluate.perturbations import (
     DEFAULT_P1,
@@ -237,8 +246,17 @@ def _with_concepts(model, text: torch.Tensor):
 class _Evaluator:
     """Scores one loaded run under every condition of a grid."""
 
-    def __init__(self, ws: Workspace, run: _Run, split: str, grid: EvalGrid, batch_size: int):
+    def __init__(
+        self,
+        ws: Workspace,
+        run: _Run,
+        split: str,
+        grid: EvalGrid,
+        batch_size: int,
+        engine: Distributor | None = None,
+    ):
         self.ws, self.run, self.split, self.grid, self.batch_size = ws, run, split, grid, batch_size
+        self.engine = engine or LocalDistributor(1)
         self.model = run.trained.model
         self.inputs = run.trained.inputs
         self.max_steps = self.model.spec.max_steps
@@ -263,17 +281,17 @@ class _Evaluator:
             )
         config = config_from_dict(run.saved["config"])
         device = self.model.g.text.device
+        rates = {set_id: rate for rate, set_id in self.p2_sets.items()}
         models = {}
-        for rate, set_id in self.p2_sets.items():
-            fresh = train_dcg(
-                ws,
-                dataset=self.inputs.dataset,
-                embeddings=self.inputs.embeddings,
-                concepts=set_id,
-                config=config,
-            )
-            log.info("P2 retrain at rate %g: DCG run %s on set %s", rate, fresh.run_id, set_id)
-            models[rate] = load_trained(ws, fresh.run_id, device=str(device)).model
+
+        def trained(found: tuple[str, str]) -> None:
+            set_id, run_id = found
+            log.info("P2 retrain at rate %g: DCG run %s on set %s", rates[set_id], run_id, set_id)
+            models[rates[set_id]] = load_trained(ws, run_id, device=str(device)).model
+
+        inputs = (ws.root, self.inputs.dataset, self.inputs.embeddings)
+        jobs = [(*inputs, set_id, config) for set_id in self.p2_sets.values()]
+        self.engine.map(tasks.retrain_dcg, jobs, on_result=trained)
         return models
 
     def conditions(self) -> list[Condition]:
@@ -467,6 +485,29 @@ def _headline(rows: list[dict], k: int) -> dict[str, dict[str, float]]:
     return {c: {n: float(np.mean(v)) for n, v in f.items()} for c, f in summary.items()}
 
 
+def _score_all(
+    evaluator: _Evaluator,
+    conditions: list[Condition],
+    engine: Distributor,
+    setup: tasks.ScorerSetup,
+    bar,
+) -> dict[Condition, _Scored]:
+    """Every condition's scores: the P3 draws as independent jobs on the engine, the rest here."""
+    found: dict[Condition, _Scored] = {}
+
+    def keep(scored: _Scored) -> None:
+        found[scored.condition] = scored
+        bar.update(0, advance=1, rate=scored.condition.name)
+
+    for condition in conditions:
+        if condition.perturbation != res.P3:
+            keep(evaluator.score(condition))
+    draws = [(c,) for c in conditions if c.perturbation == res.P3]
+    accelerator = setup.device != "cpu"
+    engine.map_actors(setup, tasks.score_condition, draws, on_result=keep, accelerator=accelerator)
+    return found
+
+
 def evaluate_run(
     ws: Workspace,
     run: str,
@@ -475,28 +516,34 @@ def evaluate_run(
     grid: EvalGrid | None = None,
     device: str = "cpu",
     batch_size: int = 4,
+    engine: Distributor | None = None,
 ) -> RunEvaluation:
-    """Evaluate one finished run under the grid and write its rows to the results tables."""
+    """Evaluate one finished run under the grid and write its rows to the results tables.
+
+    engine: where P3 draws and P2 retrains run (default: here, one after another).
+    """
     grid = (grid or EvalGrid()).validate()
+    engine = engine or LocalDistributor(1)
     started = time.perf_counter()
     loaded = _load_run(ws, run, str(resolve_device(device)))
-    evaluator = _Evaluator(ws, loaded, split, grid, batch_size)
+    evaluator = _Evaluator(ws, loaded, split, grid, batch_size, engine)
     run_id = loaded.ref.id
     keep = evaluator.clean.image_ok
     metric_rows, predictions, topk = [], [], []
     clean_concepts = None
     conditions = evaluator.conditions()
     concept_sets = [loaded.trained.inputs.concepts]
+    setup = tasks.ScorerSetup(ws.root, run_id, split, grid, device, batch_size, evaluator)
     with progress_bar(f"evaluate {run_id}", len(conditions)) as bar:
-        for condition in conditions:
-            scored = evaluator.score(condition)
-            if clean_concepts is None:
-                clean_concepts = scored.predictions.concepts
-            metric_rows += _metric_rows(run_id, split, scored, clean_concepts, keep, grid.ks)
-            predictions.append(_prediction_table(run_id, split, scored))
-            topk.append(_topk_table(run_id, split, scored, keep, max(grid.ks)))
-            concept_sets.append(scored.concept_set)
-            bar.update(0, advance=1, rate=condition.name)
+        every = _score_all(evaluator, conditions, engine, setup, bar)
+    for condition in conditions:
+        scored = every[condition]
+        if clean_concepts is None:
+            clean_concepts = scored.predictions.concepts
+        metric_rows += _metric_rows(run_id, split, scored, clean_concepts, keep, grid.ks)
+        predictions.append(_prediction_table(run_id, split, scored))
+        topk.append(_topk_table(run_id, split, scored, keep, max(grid.ks)))
+        concept_sets.append(scored.concept_set)
     seconds = time.perf_counter() - started
     with res.results_lock(ws):
         res.replace_rows(ws, "metrics", metric_rows)
@@ -523,13 +570,25 @@ def evaluate(
     grid: EvalGrid | None = None,
     device: str = "cpu",
     batch_size: int = 4,
+    workers: int = 1,
+    distributor: str = LOCAL,
+    ray_address: str | None = None,
 ) -> list[RunEvaluation]:
-    """Evaluate the given runs, or the newest DCG and DRIVE runs when none is given."""
+    """Evaluate the given runs, or the newest DCG and DRIVE runs when none is given.
+
+    distributor `ray` runs the P3 draws and P2 retrains as independent jobs on a cluster;
+    `local` with workers > 1 runs the P2 retrains in a process pool.
+    """
     grid = (grid or EvalGrid()).validate()
+    spec = DistributorSpec(kind=distributor, workers=workers, address=ray_address)
+    check_spec(spec)
     chosen = list(runs) if runs else latest_runs(ws)
     for ref in chosen:
         run_layout.find_run(ws, ref)  # an unknown id fails before any work
-    return [
-        evaluate_run(ws, ref, split=split, grid=grid, device=device, batch_size=batch_size)
-        for ref in chosen
-    ]
+    with open_distributor(spec, ws.root) as engine:
+        return [
+            evaluate_run(
+                ws, ref, split=split, grid=grid, device=device, batch_size=batch_size, engine=engine
+            )
+            for ref in chosen
+        ]
