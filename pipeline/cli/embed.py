@@ -14,14 +14,8 @@ from pipeline.cli.common import (
     ray_address_option,
     workspace_of,
 )
-from pipeline.embed.stage import (
-    DEFAULT_BATCH,
-    DEFAULT_CLIP,
-    DEFAULT_NOISE,
-    EmbedResult,
-    embed,
-    parse_sigmas,
-)
+from pipeline.embed.cache import parse_sigmas
+from pipeline.embed.stage import DEFAULT_BATCH, DEFAULT_CLIP, DEFAULT_NOISE, EmbedResult, embed
 
 
 def _print_result(result: EmbedResult) -> None:

@@ -71,7 +71,8 @@ def evaluate_command(
     ray_address: str | None = ray_address_option(),
 ) -> None:
     """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet."""
-    from training.evaluate.stage import EvalGrid, evaluate
+    from training.evaluate.grid import EvalGrid
+    from training.evaluate.stage import evaluate
 
     if batch_size < 1:
         raise UsageError(f"--batch-size {batch_size}: must be at least 1")

@@ -15,9 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.clip.models import ClipModel, ClipSource, load_clip
+from pipeline.clip.models import ClipModel, load_clip
+from pipeline.clip.source import ClipSource
 from pipeline.core.workspace import Workspace
 from pipeline.embed import stage
+from pipeline.embed.cache import image_file
 from pipeline.embed.loader import FrameRing, allocate_ring, ring_slots
 
 BATCHES_PER_ITEM = 32  # rows per work item = 32 batches: a progress step, and a retry's loss
@@ -102,7 +104,7 @@ def embed_chunk(
 ) -> dict:
     """Embed one range into the split's arrays; returns its progress record (invalid rows)."""
     arrays = {
-        sigma: np.load(staging / stage.image_file(chunk.split, sigma), mmap_mode="r+")
+        sigma: np.load(staging / image_file(chunk.split, sigma), mmap_mode="r+")
         for sigma in (None, *sigmas)
     }
     ring = embedder.ring(batch, len(sigmas))

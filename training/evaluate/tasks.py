@@ -15,7 +15,8 @@ from pipeline.core.workspace import Workspace
 
 if TYPE_CHECKING:
     from training.dcg.config import DCGConfig
-    from training.evaluate.stage import Condition, EvalGrid, _Evaluator, _Scored
+    from training.evaluate.grid import Condition, EvalGrid
+    from training.evaluate.scoring import Evaluator, Scored
 
 
 @dataclass
@@ -28,23 +29,25 @@ class ScorerSetup:
     grid: EvalGrid
     device: str
     batch_size: int
-    evaluator: _Evaluator | None = field(default=None, repr=False)
+    evaluator: Evaluator | None = field(default=None, repr=False)
 
-    def __call__(self) -> _Evaluator:
-        from training.evaluate import stage
+    def __call__(self) -> Evaluator:
+        from pipeline.core.devices import resolve_device
+        from training.evaluate.grid import P2_SWAP
+        from training.evaluate.scoring import Evaluator, load_run
 
         if self.evaluator is not None:
             return self.evaluator
         ws = Workspace(self.workspace)
-        loaded = stage._load_run(ws, self.run, str(stage.resolve_device(self.device)))
-        only_p3 = replace(self.grid, p1=(), p2=(), p2_mode=stage.P2_SWAP, pgd=False)
-        return stage._Evaluator(ws, loaded, self.split, only_p3, self.batch_size)
+        loaded = load_run(ws, self.run, str(resolve_device(self.device)))
+        only_p3 = replace(self.grid, p1=(), p2=(), p2_mode=P2_SWAP, pgd=False)
+        return Evaluator(ws, loaded, self.split, only_p3, self.batch_size)
 
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "evaluator": None}  # a remote worker loads the run itself
 
 
-def score_condition(evaluator: _Evaluator, condition: Condition) -> _Scored:
+def score_condition(evaluator: Evaluator, condition: Condition) -> Scored:
     """One condition's predictions and concepts (a P3 draw, on a worker)."""
     return evaluator.score(condition)
 
