@@ -6,12 +6,19 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from pipeline.clip.models import FramePreprocess, decode_jpeg
+from pipeline.core.errors import InputDataError
+from pipeline.core.workspace import reading
 from pipeline.embed.cache import noise_seed
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     import torch
+
+SHARD_COLUMNS = ("segment_id", "frame_index", "image")
 
 
 class FrameDataset:
@@ -67,3 +74,29 @@ class FrameDataset:
             noise = torch.randn(pixels.shape, generator=generator)
             out.append(self.preprocess.resize(noise.mul_(sigma).add_(pixels).clamp_(0.0, 1.0)))
         return torch.stack(out)
+
+
+def load_shard(path: Path, span: tuple[int, int] | None = None) -> pa.Table:
+    """A shard's embedding columns, all rows or rows [start, stop) (reading only their groups)."""
+    with reading(path):
+        missing = sorted(set(SHARD_COLUMNS) - set(pq.read_schema(path).names))
+        if missing:
+            raise InputDataError(f"{path}: not a dataset shard (no {', '.join(missing)} column)")
+        if span is None:
+            return pq.read_table(path, columns=list(SHARD_COLUMNS))
+        file = pq.ParquetFile(path)
+        groups, first, row = [], None, 0
+        for group in range(file.num_row_groups):
+            size = file.metadata.row_group(group).num_rows
+            if row < span[1] and row + size > span[0]:
+                groups.append(group)
+                first = row if first is None else first
+            row += size
+        table = file.read_row_groups(groups, columns=list(SHARD_COLUMNS))
+        return table.slice(span[0] - (first or 0), span[1] - span[0])
+
+
+def shard_rows(path: Path) -> int:
+    """Rows in a dataset shard (from its footer)."""
+    with reading(path):
+        return pq.ParquetFile(path).metadata.num_rows

@@ -64,7 +64,7 @@ from pipeline.embed.cache import (
     normalise_sigmas,
     text_cache_id,
 )
-from pipeline.embed.frames import FrameDataset
+from pipeline.embed.frames import FrameDataset, load_shard, shard_rows
 from pipeline.embed.loader import FrameRing, frame_batches
 from pipeline.embed.text import embed_statements
 from pipeline.prepare import format as fmt
@@ -81,7 +81,6 @@ DEFAULT_CLIP = "ViT-B-32:openai"
 DEFAULT_NOISE = (0.03, 0.08, 0.10)
 DEFAULT_BATCH = 64
 MAX_GPU_WORKERS = 8
-SHARD_COLUMNS = ("segment_id", "frame_index", "image")
 
 
 @dataclass(frozen=True)
@@ -99,31 +98,6 @@ class EmbedResult:
     @property
     def cache_hit(self) -> bool:
         return not self.computed
-
-
-def _load_shard(path: Path, span: tuple[int, int] | None = None) -> pa.Table:
-    """A shard's embedding columns, all rows or rows [start, stop) (reading only their groups)."""
-    with reading(path):
-        missing = sorted(set(SHARD_COLUMNS) - set(pq.read_schema(path).names))
-        if missing:
-            raise InputDataError(f"{path}: not a dataset shard (no {', '.join(missing)} column)")
-        if span is None:
-            return pq.read_table(path, columns=list(SHARD_COLUMNS))
-        file = pq.ParquetFile(path)
-        groups, first, row = [], None, 0
-        for group in range(file.num_row_groups):
-            size = file.metadata.row_group(group).num_rows
-            if row < span[1] and row + size > span[0]:
-                groups.append(group)
-                first = row if first is None else first
-            row += size
-        table = file.read_row_groups(groups, columns=list(SHARD_COLUMNS))
-        return table.slice(span[0] - (first or 0), span[1] - span[0])
-
-
-def _shard_rows(path: Path) -> int:
-    with reading(path):
-        return pq.ParquetFile(path).metadata.num_rows
 
 
 def _open_arrays(staging: Path, split: str, rows: int, dim: int, sigmas: Sequence[float]):
@@ -190,7 +164,7 @@ def _embed_shard(
     """
     import torch
 
-    table = _load_shard(shard, span)
+    table = load_shard(shard, span)
     dataset = FrameDataset(
         table.column("image").combine_chunks(),
         table.column("segment_id").to_pylist(),
@@ -250,7 +224,7 @@ def _embed_split(
     from pipeline.embed import work  # work imports this module for the per-range code
 
     shards = fmt.split_shards(dataset, split)
-    sizes = [_shard_rows(shard) for shard in shards]
+    sizes = [shard_rows(shard) for shard in shards]
     rows = sum(sizes)
     _open_arrays(staging, split, rows, dim, sigmas)  # the workers write their rows into these
     progress = staging / PROGRESS_DIR
