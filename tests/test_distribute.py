@@ -22,8 +22,10 @@ import pytest
 from typer.testing import CliRunner
 
 from pipeline.cli.app import app
+from pipeline.comma2k19.hub import download_chunks
 from pipeline.comma2k19.segment import discover_dir
 from pipeline.core import ray_engine
+from pipeline.core.distribute import DistributorSpec, open_distributor
 from pipeline.core.errors import ClusterError
 from pipeline.core.workspace import Workspace
 from pipeline.embed import work
@@ -35,6 +37,7 @@ from pipeline.prepare.sources import SourceSpec
 from pipeline.prepare.stage import TASK_FAILED, prepare, run_segment
 from pipeline.results import tables as res
 from tests.dataset_factory import make_dataset
+from tests.hub_server import serve_hub, tiny_chunk_zip
 from tests.test_evaluate import _session_toy
 from training.evaluate.stage import EvalGrid, evaluate
 
@@ -48,6 +51,7 @@ runner = CliRunner()
 @pytest.fixture(scope="session")
 def ray_instance():
     """One local Ray instance for the session: 2 CPUs, loopback only, dashboard off."""
+    os.environ.setdefault("HF_HUB_DISABLE_TELEMETRY", "1")  # the workers inherit it
     ray = ray_engine.load_ray(local=True)
     ray.init(
         address="local",
@@ -110,6 +114,21 @@ def test_prepare_on_ray_matches_the_local_pool(ray_instance, raw_tree, local_poo
     assert (result.path / fmt.SEGMENTS).read_bytes() == (
         local_pool_run.path / fmt.SEGMENTS
     ).read_bytes()
+
+
+def test_hub_chunks_download_as_ray_tasks(ray_instance, tmp_path, monkeypatch):
+    monkeypatch.delenv("HF_ENDPOINT", raising=False)
+    zips = {n: tiny_chunk_zip(n, segments=1) for n in (1, 2)}
+    files = {f"raw_data/Chunk_{n}.zip": data for n, data in zips.items()}
+    ws = Workspace(tmp_path)
+    with (
+        serve_hub({"main": files}) as hub,
+        open_distributor(DistributorSpec("ray"), ws.root) as engine,
+    ):
+        got = download_chunks(ws, chunks=[1, 2], endpoint=hub.endpoint, engine=engine)
+        transfers = hub.file_gets()
+    assert [z.read_bytes() for z in got.zips] == [zips[1], zips[2]]
+    assert len(transfers) == 2 and all(z.is_relative_to(ws.root / "raw") for z in got.zips)
 
 
 def _cache_bytes(ws: Workspace, image_id: str) -> dict[str, bytes]:

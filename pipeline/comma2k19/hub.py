@@ -41,6 +41,7 @@ from huggingface_hub.utils import build_hf_headers, validate_repo_id
 from rich.progress import Progress
 
 from pipeline.comma2k19 import layout
+from pipeline.core.distribute import Distributor, LocalDistributor
 from pipeline.core.errors import InputDataError, NotFoundError, OfflineError, UsageError
 from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import LOCKS, Workspace, file_lock, file_sha256, write_json_atomic
@@ -96,10 +97,12 @@ def download_chunks(
     revision: str | None = None,
     repo_id: str = layout.HUB_REPO_ID,
     endpoint: str | None = None,
+    engine: Distributor | None = None,
 ) -> HubDownload:
     """Fetch the chunk zips of one hub revision into the workspace, resuming partial transfers.
 
-    `endpoint` defaults to $HF_ENDPOINT (read at call time), else huggingface.co.
+    `endpoint` defaults to $HF_ENDPOINT (read at call time), else huggingface.co. engine runs
+    the transfers, one job per chunk (default: here, one after another).
     """
     wanted = _check_chunks(chunks)
     requested = revision or DEFAULT_REVISION
@@ -127,7 +130,9 @@ def download_chunks(
             f"{repo_id}@{requested} ({sha[:12]}) has no chunk {', '.join(map(str, missing))}; "
             f"it has chunks {', '.join(map(str, sorted(listing)))}"
         )
-    zips = [_fetch(ws, store, listing[n], repo_id, sha, endpoint) for n in wanted]
+    jobs = [(ws, store, listing[n], repo_id, sha, endpoint) for n in wanted]
+    (engine or LocalDistributor(1)).map(_fetch, jobs, on_result=lambda path: None)
+    zips = [_blob_path(store, listing[n]) for n in wanted]
     return HubDownload(
         repo_id=repo_id,
         revision=sha,

@@ -173,13 +173,29 @@ class _Worker:
 
 
 class RayDistributor:
-    """Jobs as Ray tasks (one CPU each), stateful work on actors; results come back in order
-    of completion."""
+    """Jobs as Ray tasks (one CPU each), stateful work on actors, results in completion order.
 
-    def __init__(self, ray: Any, cpus_per_actor: float):
-        self.ray = ray
-        self.cpus_per_actor = cpus_per_actor
+    It joins (or starts) Ray and checks the workspace on first use, so a stage that finds
+    everything done, or a cache hit, never waits for a cluster.
+    """
+
+    def __init__(self, ray: Any, spec: DistributorSpec, workspace: Path):
+        self.ray, self.spec, self.workspace = ray, spec, workspace
+        self.cpus_per_actor = spec.cpus_per_actor
         self.threads = 1
+        self.connected = False
+        self.started = False
+
+    def _ready(self) -> None:
+        if not self.connected:
+            self.started = _start(self.ray, self.spec)
+            self.connected = True
+            check_workspace(self.ray, self.workspace)
+
+    def close(self) -> None:
+        """Stop the local instance, or leave the cluster, if this distributor joined it."""
+        if self.started:
+            self.ray.shutdown()
 
     def _collect(self, pending: dict, on_result: OnResult, on_failure: OnFailure | None):
         """Wait for one finished reference; returns it after handing its result on."""
@@ -211,6 +227,10 @@ class RayDistributor:
         on_failure: OnFailure | None = None,
     ) -> None:
         """One task per job, retried by Ray when its worker dies."""
+        jobs = list(jobs)
+        if not jobs:
+            return
+        self._ready()
         task = self.ray.remote(num_cpus=1, max_retries=RETRIES)(_call)
         func_ref = self.ray.put(func)
         pending = {task.remote(func_ref, job): job for job in jobs}
@@ -243,6 +263,7 @@ class RayDistributor:
         queue = list(jobs)
         if not queue:
             return
+        self._ready()
         count, options = self._actor_options(accelerator)
         actor_class = self.ray.remote(max_restarts=RETRIES, max_task_retries=RETRIES)(_Worker)
         actors = [
@@ -273,12 +294,9 @@ class RayDistributor:
 
 @contextlib.contextmanager
 def connect(spec: DistributorSpec, workspace: Path) -> Iterator[RayDistributor]:
-    """A RayDistributor on a cluster that sees the workspace; a local instance is stopped after."""
-    ray = load_ray(local=not spec.ray_address())
-    started = _start(ray, spec)
+    """A RayDistributor (the package is checked now, the cluster on first use); closed after."""
+    distributor = RayDistributor(load_ray(local=not spec.ray_address()), spec, workspace)
     try:
-        check_workspace(ray, workspace)
-        yield RayDistributor(ray, spec.cpus_per_actor)
+        yield distributor
     finally:
-        if started:
-            ray.shutdown()
+        distributor.close()

@@ -19,6 +19,7 @@ from pipeline.comma2k19.segment import (
     discover_dir_with_duplicates,
     discover_zip,
 )
+from pipeline.core.distribute import Distributor
 from pipeline.core.errors import InputDataError, UsageError
 from pipeline.core.workspace import Workspace, canonical_json
 
@@ -100,8 +101,13 @@ def _from_zips(zips: list[Path]) -> ResolvedSource:
     return ResolvedSource(refs, rejections, _digest(prints))
 
 
-def resolve_source(ws: Workspace, spec: SourceSpec) -> ResolvedSource:
-    """List the segments of a source (downloading or generating them first where needed)."""
+def resolve_source(
+    ws: Workspace, spec: SourceSpec, engine: Distributor | None = None
+) -> ResolvedSource:
+    """List the segments of a source (downloading or generating them first where needed).
+
+    engine: where the hub chunk downloads run, one job per chunk (default: here, in turn).
+    """
     if spec.kind not in SOURCES:
         raise UsageError(f"--source must be one of {', '.join(SOURCES)}, got {spec.kind!r}")
     if spec.path is not None and spec.kind in ("hub", "synthetic"):
@@ -144,7 +150,7 @@ def resolve_source(ws: Workspace, spec: SourceSpec) -> ResolvedSource:
 
     if not spec.chunks or min(spec.chunks) < 1:
         raise UsageError(f"--chunks must be positive chunk numbers, got {spec.chunks}")
-    download = download_chunks(ws, chunks=list(spec.chunks), revision=spec.revision)
+    download = download_chunks(ws, chunks=list(spec.chunks), revision=spec.revision, engine=engine)
     source = _from_zips(download.zips)
     source.description = {
         "source": "hub",

@@ -118,8 +118,7 @@ def _process_all(
     refs: list[SegmentRef],
     config: PrepareConfig,
     parts_dir: Path,
-    distributor: DistributorSpec,
-    workspace: Path,
+    engine: Distributor,
 ) -> None:
     parts_dir.mkdir(parents=True, exist_ok=True)
     todo = [r for r in refs if not _finished(parts_dir, _segment_key(r))]
@@ -127,8 +126,7 @@ def _process_all(
         log.info("resuming: %d of %d segments already done", len(refs) - len(todo), len(refs))
     if not todo:
         return
-    with open_distributor(distributor, workspace) as engine:
-        failed = _run_segments(engine, todo, len(refs), config, parts_dir)
+    failed = _run_segments(engine, todo, len(refs), config, parts_dir)
     if failed:
         first = failed[0]
         raise InputDataError(
@@ -297,11 +295,25 @@ def prepare(
     distributor: `local` (a pool of `workers` processes) or `ray` (one task per segment on
     the cluster at ray_address, else $RAY_ADDRESS, else a local instance of `workers` CPUs).
     """
-    engine = DistributorSpec(kind=distributor, workers=workers, address=ray_address)
-    _check_run_options(config, engine, num_shards, shard_index)
+    spec = DistributorSpec(kind=distributor, workers=workers, address=ray_address)
+    _check_run_options(config, spec, num_shards, shard_index)
     if name is not None:
         check_name(name)
-    resolved = resolve_source(ws, source)
+    with open_distributor(spec, ws.root) as engine:
+        return _prepare_on(engine, ws, source, config, num_shards, shard_index, name)
+
+
+def _prepare_on(
+    engine: Distributor,
+    ws: Workspace,
+    source: SourceSpec,
+    config: PrepareConfig,
+    num_shards: int,
+    shard_index: int,
+    name: str | None,
+) -> PrepareResult:
+    """prepare's work once the options are checked: hub downloads and segments on the engine."""
+    resolved = resolve_source(ws, source, engine)
     refs = [r for r in resolved.refs if in_partition(r, num_shards, shard_index)]
     inputs, params, dataset_id, part_params, part_id = _ids(
         resolved, config, num_shards, shard_index
@@ -318,7 +330,7 @@ def prepare(
         schema_version=fmt.SCHEMA_VERSION,
     ) as (staging, manifest):
         parts = staging / PARTS_DIR
-        _process_all(refs, config, parts, engine, ws.root)
+        _process_all(refs, config, parts, engine)
         listing = [r.__dict__ for r in resolved.rejections]
         write_json_atomic(parts / LISTING_REJECTS, listing if shard_index == 0 else [])
         manifest.extra = {"source": resolved.description}
