@@ -26,18 +26,6 @@ def workspace_of(ctx: typer.Context) -> Workspace:
     return ctx.find_root().obj
 
 
-def distributor_option() -> Any:
-    """--distributor, shared by the stages that can run on a cluster."""
-    return typer.Option("local", help="local (process pool) | ray (a Ray cluster, see README).")
-
-
-def ray_address_option() -> Any:
-    """--ray-address, shared by the stages that can run on a cluster."""
-    return typer.Option(
-        None, help="Ray cluster HOST:PORT [$RAY_ADDRESS, else a local instance for the run]."
-    )
-
-
 def parse_list(text: str, convert: Callable[[str], Any], option: str) -> list:
     """Parse a comma-separated option value, naming the option in the error."""
     try:

@@ -5,12 +5,11 @@ from __future__ import annotations
 import typer
 
 from pipeline.cli.app import app
+from pipeline.cli.cluster import distributor_option, ray_address_option
 from pipeline.cli.common import (
-    distributor_option,
     handles_errors,
     out_console,
     parse_list,
-    ray_address_option,
     workspace_of,
 )
 from pipeline.core.errors import UsageError

@@ -26,8 +26,11 @@ DISTRIBUTORS = (LOCAL, RAY)
 RAY_ADDRESS_ENV = "RAY_ADDRESS"
 
 Job = tuple
+Jobs = Iterable[Job]
+Func = Callable[..., Any]
+Setup = Callable[[], Any]
 OnResult = Callable[[Any], None]
-OnFailure = Callable[[Job, str], None]
+OnFailure = Callable[[Job, str], None] | None
 
 
 @dataclass(frozen=True)
@@ -67,23 +70,12 @@ class Distributor(Protocol):
     threads: int  # threads one job may use for itself (decoding, torch)
 
     def map(
-        self,
-        func: Callable[..., Any],
-        jobs: Iterable[Job],
-        *,
-        on_result: OnResult,
-        on_failure: OnFailure | None = None,
+        self, func: Func, jobs: Jobs, *, on_result: OnResult, on_failure: OnFailure = None
     ) -> None:
         """Call func(*job) for each job; on_failure(job, error) for a job the engine gave up on."""
 
     def map_actors(
-        self,
-        setup: Callable[[], Any],
-        func: Callable[..., Any],
-        jobs: Iterable[Job],
-        *,
-        on_result: OnResult,
-        accelerator: bool = False,
+        self, setup: Setup, func: Func, jobs: Jobs, *, on_result: OnResult, gpu: bool = False
     ) -> None:
         """Build state = setup() once per worker, then call func(state, *job) for each job."""
 
@@ -96,12 +88,7 @@ class LocalDistributor:
         self.threads = max(1, (os.cpu_count() or 1) // self.workers)
 
     def map(
-        self,
-        func: Callable[..., Any],
-        jobs: Iterable[Job],
-        *,
-        on_result: OnResult,
-        on_failure: OnFailure | None = None,
+        self, func: Func, jobs: Jobs, *, on_result: OnResult, on_failure: OnFailure = None
     ) -> None:
         """Call func(*job) for each job; a failing job raises (a process pool does not retry)."""
         jobs = list(jobs)
@@ -112,13 +99,7 @@ class LocalDistributor:
             run_in_pool(func, jobs, workers=min(self.workers, len(jobs)), on_result=on_result)
 
     def map_actors(
-        self,
-        setup: Callable[[], Any],
-        func: Callable[..., Any],
-        jobs: Iterable[Job],
-        *,
-        on_result: OnResult,
-        accelerator: bool = False,
+        self, setup: Setup, func: Func, jobs: Jobs, *, on_result: OnResult, gpu: bool = False
     ) -> None:
         """One state in this process (it may use every core or the GPU), jobs in order."""
         jobs = list(jobs)

@@ -14,11 +14,20 @@ import os
 import socket
 import threading
 import uuid
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from pipeline.core.distribute import RAY_ADDRESS_ENV, DistributorSpec, Job, OnFailure, OnResult
+from pipeline.core.distribute import (
+    RAY_ADDRESS_ENV,
+    DistributorSpec,
+    Func,
+    Job,
+    Jobs,
+    OnFailure,
+    OnResult,
+    Setup,
+)
 from pipeline.core.errors import ClusterError, DependencyError, UsageError
 
 log = logging.getLogger(__name__)
@@ -197,7 +206,7 @@ class RayDistributor:
         if self.started:
             self.ray.shutdown()
 
-    def _collect(self, pending: dict, on_result: OnResult, on_failure: OnFailure | None):
+    def _collect(self, pending: dict, on_result: OnResult, on_failure: OnFailure):
         """Wait for one finished reference; returns it after handing its result on."""
         exceptions = self.ray.exceptions
         (ref,), _ = self.ray.wait(list(pending), num_returns=1)
@@ -219,12 +228,7 @@ class RayDistributor:
         return ref
 
     def map(
-        self,
-        func: Callable[..., Any],
-        jobs: Iterable[Job],
-        *,
-        on_result: OnResult,
-        on_failure: OnFailure | None = None,
+        self, func: Func, jobs: Jobs, *, on_result: OnResult, on_failure: OnFailure = None
     ) -> None:
         """One task per job, retried by Ray when its worker dies."""
         jobs = list(jobs)
@@ -242,29 +246,23 @@ class RayDistributor:
                 self.ray.cancel(ref, force=True)
             raise
 
-    def _actor_options(self, accelerator: bool) -> tuple[int, dict]:
+    def _actor_options(self, gpu: bool) -> tuple[int, dict]:
         resources = self.ray.cluster_resources()
         gpus = int(resources.get("GPU", 0))
-        if accelerator and gpus:
+        if gpu and gpus:
             return gpus, {"num_gpus": 1, "num_cpus": self.cpus_per_actor}
         count = max(1, int(resources.get("CPU", 1) // self.cpus_per_actor))
         return count, {"num_cpus": self.cpus_per_actor}
 
     def map_actors(
-        self,
-        setup: Callable[[], Any],
-        func: Callable[..., Any],
-        jobs: Iterable[Job],
-        *,
-        on_result: OnResult,
-        accelerator: bool = False,
+        self, setup: Setup, func: Func, jobs: Jobs, *, on_result: OnResult, gpu: bool = False
     ) -> None:
         """One actor per GPU (or per --ray-cpus-per-actor CPUs), each fed one job at a time."""
         queue = list(jobs)
         if not queue:
             return
         self._ready()
-        count, options = self._actor_options(accelerator)
+        count, options = self._actor_options(gpu)
         actor_class = self.ray.remote(max_restarts=RETRIES, max_task_retries=RETRIES)(_Worker)
         actors = [
             actor_class.options(**options).remote(setup) for _ in range(min(count, len(queue)))

@@ -251,9 +251,7 @@ def _embed_split(
             bar.update(0, advance=record["rows"], rate=f"{computed / elapsed:.0f} frames/s")
 
         jobs = [(staging, chunk, sigmas, batch) for chunk in todo]
-        engine.map_actors(
-            setup, work.embed_chunk, jobs, on_result=done, accelerator=setup.device != "cpu"
-        )
+        engine.map_actors(setup, work.embed_chunk, jobs, on_result=done, gpu=setup.device != "cpu")
     invalid: dict[int, str] = {}
     for chunk in chunks:
         with reading(progress / chunk.marker):

@@ -111,8 +111,8 @@ def _score_all(
         if condition.perturbation != res.P3:
             keep(evaluator.score(condition))
     draws = [(c,) for c in conditions if c.perturbation == res.P3]
-    accelerator = setup.device != "cpu"
-    engine.map_actors(setup, tasks.score_condition, draws, on_result=keep, accelerator=accelerator)
+    gpu = setup.device != "cpu"
+    engine.map_actors(setup, tasks.score_condition, draws, on_result=keep, gpu=gpu)
     return found
 
 
