@@ -32,18 +32,15 @@ from pipeline.embed import work
 from pipeline.embed.stage import embed
 from pipeline.prepare import format as fmt
 from pipeline.prepare import stage as prepare_module
-from pipeline.prepare.segment import PrepareConfig, process_segment
-from pipeline.prepare.sources import SourceSpec
-from pipeline.prepare.stage import TASK_FAILED, prepare, run_segment
+from pipeline.prepare.segment import process_segment
+from pipeline.prepare.stage import TASK_FAILED, run_segment
 from pipeline.results import tables as res
-from tests.dataset_factory import make_dataset
-from tests.hub_server import serve_hub, tiny_chunk_zip
+from tests.factories.dataset import make_dataset
+from tests.factories.hub import serve_hub, tiny_chunk_zip
+from tests.factories.prepare import prepare_dir
 from tests.test_evaluate import _session_toy
 from training.evaluate.stage import EvalGrid, evaluate
 
-SMALL = PrepareConfig(
-    segment_steps=16, min_steps=4, max_no_lead_share=1.0, split_fractions=(0.5, 0.25, 0.25)
-)
 CRASH_MARKER = "_crashed"
 runner = CliRunner()
 
@@ -62,10 +59,6 @@ def ray_instance():
     )
     yield ray
     ray.shutdown()
-
-
-def _prepare(ws: Workspace, tree: Path, **kw):
-    return prepare(ws, source=SourceSpec(kind="dir", path=tree), config=SMALL, **kw)
 
 
 def _shard_bytes(path: Path) -> dict[str, bytes]:
@@ -103,11 +96,11 @@ def not_mounted(token_file: str, token: str, node_id: str) -> str:
 @pytest.fixture(scope="module")
 def local_pool_run(raw_tree, tmp_path_factory):
     ws = Workspace(tmp_path_factory.mktemp("local"))
-    return _prepare(ws, raw_tree, workers=2)
+    return prepare_dir(ws, raw_tree, workers=2)
 
 
 def test_prepare_on_ray_matches_the_local_pool(ray_instance, raw_tree, local_pool_run, tmp_path):
-    result = _prepare(Workspace(tmp_path), raw_tree, workers=2, distributor="ray")
+    result = prepare_dir(Workspace(tmp_path), raw_tree, workers=2, distributor="ray")
     assert result.dataset_id == local_pool_run.dataset_id
     shards = _shard_bytes(result.path)
     assert shards and shards == _shard_bytes(local_pool_run.path)
@@ -182,7 +175,7 @@ def test_a_worker_killed_mid_segment_is_retried(
 ):
     monkeypatch.setattr(prepare_module, "run_segment", crash_first_try)
     ws = Workspace(tmp_path)
-    result = _prepare(ws, raw_tree, distributor="ray")
+    result = prepare_dir(ws, raw_tree, distributor="ray")
     crashed = list((ws.root).rglob(CRASH_MARKER))
     assert result.dataset_id == local_pool_run.dataset_id
     assert _shard_bytes(result.path) == _shard_bytes(local_pool_run.path)
@@ -195,7 +188,7 @@ def test_a_segment_lost_on_every_try_is_a_recorded_rejection(
 ):
     victim = discover_dir(raw_tree)[0].segment_id
     monkeypatch.setattr(prepare_module, "run_segment", functools.partial(crash_always, victim))
-    result = _prepare(Workspace(tmp_path), raw_tree, distributor="ray")
+    result = prepare_dir(Workspace(tmp_path), raw_tree, distributor="ray")
     assert result.rejected.get(TASK_FAILED) == 1
     rows = pq.read_table(result.path / fmt.REJECTS).to_pylist()
     assert [(r["segment_id"], r["reason"]) for r in rows] == [(victim, TASK_FAILED)]

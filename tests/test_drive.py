@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
-from tests.test_train_data import TOY_CONCEPTS, Toy, toy_workspace
+from tests.factories.toy import TOY_CONCEPTS, Toy, toy_workspace
 from training import loop, runs
 from training.checkpoints import load_checkpoint, model_from_checkpoint
 from training.data import batches
@@ -31,13 +31,7 @@ DRIVE_TINY = dict(k1=3, k2=3, adapter_hidden=8, epochs=2, lr=1e-3, pgd_steps=2)
 SPLITS = {"train": 8, "validation": 2, "test": 1}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny tensors: one torch thread is many times faster than several on a busy machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +139,16 @@ def test_zero_lambdas_reduce_drive_to_continued_dcg_training(ws: Workspace, teac
     config = preset_config("demo", **DCG_TINY | {"epochs": 2, "lr": 1e-3, "seed": 5})
     train = load_data(ws, trained.inputs, TRAIN, 240)
     val = load_data(ws, trained.inputs, VALIDATION, 240)
-    outcome = fit(model, train, val, config, ws.root / "by-hand", device="cpu", meta={})
+    outcome = fit(
+        model,
+        train,
+        val,
+        config.optim,
+        ws.root / "by-hand",
+        device="cpu",
+        meta={},
+        weights=config.loss_weights,
+    )
     for name, value in model.state_dict().items():
         assert torch.equal(value, drive_state["model"][name]), name
     history = pq.read_table(result.path / runs.METRICS_FILE).to_pylist()

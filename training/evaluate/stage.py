@@ -38,7 +38,7 @@ from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
 from training import runs as run_layout
 from training.evaluate import tasks
-from training.evaluate.grid import Condition, EvalGrid
+from training.evaluate.grid import DEFAULT_BATCH, DEFAULT_DEVICE, DEFAULT_SPLIT, Condition, EvalGrid
 from training.evaluate.rows import (
     concept_rows,
     headline,
@@ -51,7 +51,6 @@ from training.evaluate.scoring import Evaluator, Scored, load_run
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SPLIT = "test"
 DEFAULT_STAGES = ("dcg", "drive")
 
 
@@ -122,8 +121,8 @@ def evaluate_run(
     *,
     split: str = DEFAULT_SPLIT,
     grid: EvalGrid | None = None,
-    device: str = "cpu",
-    batch_size: int = 4,
+    device: str = DEFAULT_DEVICE,
+    batch_size: int = DEFAULT_BATCH,
     engine: Distributor | None = None,
 ) -> RunEvaluation:
     """Evaluate one finished run under the grid and write its rows to the results tables.
@@ -176,8 +175,8 @@ def evaluate(
     runs: Sequence[str] | None = None,
     split: str = DEFAULT_SPLIT,
     grid: EvalGrid | None = None,
-    device: str = "cpu",
-    batch_size: int = 4,
+    device: str = DEFAULT_DEVICE,
+    batch_size: int = DEFAULT_BATCH,
     workers: int = 1,
     distributor: str = LOCAL,
     ray_address: str | None = None,
