@@ -7,6 +7,12 @@ from pathlib import Path
 import typer
 
 from pipeline.cli.app import app
+from pipeline.cli.cluster import (
+    CLUSTER_DEFAULTS,
+    CLUSTER_PANEL,
+    distributor_option,
+    ray_address_option,
+)
 from pipeline.cli.common import (
     DATA_PANEL,
     OUTPUT_PANEL,
@@ -111,6 +117,13 @@ def evaluate_command(
     batch_size: int = typer.Option(
         DEFAULT_BATCH, help="Segments per batch.", rich_help_panel=OUTPUT_PANEL
     ),
+    workers: int = typer.Option(
+        CLUSTER_DEFAULTS.workers,
+        help="Processes for the P2 retrains (the CPUs of a local Ray instance).",
+        rich_help_panel=CLUSTER_PANEL,
+    ),
+    distributor: str = distributor_option(),
+    ray_address: str | None = ray_address_option(),
 ) -> None:
     """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet.
 
@@ -131,7 +144,15 @@ def evaluate_command(
     }
     grid = EvalGrid(pgd=pgd, seed=seed, **{n: v for n, v in given.items() if v is not None})
     found = evaluate(
-        workspace_of(ctx), runs=run, split=split, grid=grid, device=device, batch_size=batch_size
+        workspace_of(ctx),
+        runs=run,
+        split=split,
+        grid=grid,
+        device=device,
+        batch_size=batch_size,
+        workers=workers,
+        distributor=distributor,
+        ray_address=ray_address,
     )
     for result in found:
         untrained = " (clip_untrained: true)" if result.clip_untrained else ""

@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from concept_sets.layout import KIND as CONCEPTS_KIND
+from pipeline.core.distribute import Distributor, LocalDistributor
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
 from pipeline.embed import readers
@@ -17,7 +18,8 @@ from pipeline.results import tables as res
 from training import runs as run_layout
 from training.data import SplitData
 from training.dcg.config import config_from_dict
-from training.dcg.train import TrainedModel, load_data, load_trained, read_saved, train_dcg
+from training.dcg.train import TrainedModel, load_data, load_trained, read_saved
+from training.evaluate import tasks
 from training.evaluate.grid import P2_RETRAIN, Condition, EvalGrid
 from training.evaluate.metrics import check_k
 from training.evaluate.perturbations import (
@@ -111,8 +113,17 @@ def _with_concepts(model, text: torch.Tensor):
 class Evaluator:
     """Scores one loaded run under every condition of a grid."""
 
-    def __init__(self, ws: Workspace, run: LoadedRun, split: str, grid: EvalGrid, batch_size: int):
+    def __init__(
+        self,
+        ws: Workspace,
+        run: LoadedRun,
+        split: str,
+        grid: EvalGrid,
+        batch_size: int,
+        engine: Distributor | None = None,
+    ):
         self.ws, self.run, self.split, self.grid, self.batch_size = ws, run, split, grid, batch_size
+        self.engine = engine or LocalDistributor(1)  # runs the P2 retrains
         self.model = run.trained.model
         self.inputs = run.trained.inputs
         self.max_steps = self.model.spec.max_steps
@@ -137,17 +148,17 @@ class Evaluator:
             )
         config = config_from_dict(run.saved["config"])
         device = self.model.g.text.device
+        rates = {set_id: rate for rate, set_id in self.p2_sets.items()}
         models = {}
-        for rate, set_id in self.p2_sets.items():
-            fresh = train_dcg(
-                ws,
-                dataset=self.inputs.dataset,
-                embeddings=self.inputs.embeddings,
-                concepts=set_id,
-                config=config,
-            )
-            log.info("P2 retrain at rate %g: DCG run %s on set %s", rate, fresh.run_id, set_id)
-            models[rate] = load_trained(ws, fresh.run_id, device=str(device)).model
+
+        def trained(found: tuple[str, str]) -> None:
+            set_id, run_id = found
+            log.info("P2 retrain at rate %g: DCG run %s on set %s", rates[set_id], run_id, set_id)
+            models[rates[set_id]] = load_trained(ws, run_id, device=str(device)).model
+
+        inputs = (ws.root, self.inputs.dataset, self.inputs.embeddings)
+        jobs = [(*inputs, set_id, config) for set_id in self.p2_sets.values()]
+        self.engine.map(tasks.retrain_dcg, jobs, on_result=trained)
         return models
 
     def conditions(self) -> list[Condition]:
