@@ -206,7 +206,7 @@ def test_truncated_zip_and_non_comma_folder_are_one_line_errors(prepared, tmp_pa
         (["--num-shards", "2", "--shard-index", "2"], "--shard-index"),
         (["--min-steps", "500"], "--min-steps"),
         (["--source", "ftp"], "--source"),
-        (["--grid-start", "last-frame"], "--grid-start must be covered or first-frame"),
+        (["--grid-start", "last-frame"], "'last-frame' is not one of 'covered', 'first-frame'"),
         (["--lead-max-distance-m", "0"], "--lead-max-distance-m"),
     ],
 )

@@ -97,7 +97,10 @@ def test_unknown_table_and_format(ws):
     assert result.exit_code == 2 and "nope" in result.output
     assert len(result.output.strip().splitlines()) == 1
     bad = _query(ws, "select 1", "--format", "xml")
-    assert bad.exit_code == 2 and "--format must be one of table, csv, json" in bad.output
+    # --format is typed as a choice: click refuses the value before the command runs.
+    assert bad.exit_code == 2 and "'xml' is not one of" in bad.output and "--format" in bad.output
+    with pytest.raises(UsageError, match="--format must be one of table, csv, json"):
+        format_result(run_query(ws, "select 1"), "xml")
 
 
 def test_json_turns_nan_into_null(ws):

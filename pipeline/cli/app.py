@@ -19,8 +19,17 @@ app = typer.Typer(
     help="Comma2k19 to trustworthy result tables for DCG and DRIVE.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
-    add_completion=False,
+    add_completion=True,
 )
+
+
+def _print_version(value: bool) -> None:
+    """--version: the installed package's version, then exit."""
+    if value:
+        from importlib import metadata
+
+        typer.echo(f"pipeline {metadata.version('pipeline')}")
+        raise typer.Exit()
 
 
 @app.callback()
@@ -30,6 +39,13 @@ def root(
         None, "--workspace", "-w", envvar=WORKSPACE_ENV, help="Workspace folder [./workspace]."
     ),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logging."),
+    version: bool = typer.Option(
+        False,
+        "--version",
+        callback=_print_version,
+        is_eager=True,
+        help="Show the version and exit.",
+    ),
 ) -> None:
     """Set up logging and the workspace shared by every command."""
     logging.basicConfig(
@@ -42,6 +58,9 @@ def root(
 
 
 from pipeline.cli import commands  # noqa: E402,F401  (registers the commands on app)
+from pipeline.cli.help import escape_help  # noqa: E402
+
+escape_help(app)
 
 
 def main() -> None:

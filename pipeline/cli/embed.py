@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import typer
 
@@ -17,6 +18,7 @@ from pipeline.cli.common import (
     out_console,
     workspace_of,
 )
+from pipeline.core.distribute import DISTRIBUTORS
 from pipeline.embed.cache import parse_sigmas
 from pipeline.embed.stage import (
     DEFAULT_BATCH,
@@ -86,7 +88,7 @@ def embed_command(
     name: str | None = typer.Option(
         None, help="Alias for the image embeddings.", rich_help_panel=OUTPUT_PANEL
     ),
-    distributor: str = distributor_option(),
+    distributor: Literal[DISTRIBUTORS] = distributor_option(),
     ray_address: str | None = ray_address_option(),
     ray_cpus_per_actor: float = typer.Option(
         default_of(embed, "ray_cpus_per_actor"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import typer
 
@@ -22,7 +23,9 @@ from pipeline.cli.common import (
     parse_list,
     workspace_of,
 )
+from pipeline.core.distribute import DISTRIBUTORS
 from pipeline.core.errors import UsageError
+from pipeline.results.query import FORMATS
 from training.drive.config import DriveConfig
 from training.evaluate.grid import (
     DEFAULT_BATCH,
@@ -122,7 +125,7 @@ def evaluate_command(
         help="Processes for the P2 retrains (the CPUs of a local Ray instance).",
         rich_help_panel=CLUSTER_PANEL,
     ),
-    distributor: str = distributor_option(),
+    distributor: Literal[DISTRIBUTORS] = distributor_option(),
     ray_address: str | None = ray_address_option(),
 ) -> None:
     """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet.
@@ -170,8 +173,8 @@ def evaluate_command(
 def query_command(
     ctx: typer.Context,
     sql: str = typer.Argument(..., help="A SELECT over the results views."),
-    format: str | None = typer.Option(
-        None, "--format", "-f", help="table | csv | json [default: table, or --output's]."
+    format: Literal[FORMATS] | None = typer.Option(
+        None, "--format", "-f", help="How to print the rows [default: table, or --output's]."
     ),
     output: Path | None = typer.Option(
         None, "--output", "-o", help="Write the rows to FILE.csv, FILE.parquet or FILE.json."

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import typer
 
@@ -17,9 +18,12 @@ from pipeline.cli.common import (
     parse_list,
     workspace_of,
 )
-from pipeline.prepare.segment import PrepareConfig
-from pipeline.prepare.sources import SourceSpec
+from pipeline.core.distribute import DISTRIBUTORS
+from pipeline.prepare.align import GRID_STARTS
+from pipeline.prepare.segment import SPLIT_UNITS, PrepareConfig
+from pipeline.prepare.sources import SOURCES, SourceSpec
 from pipeline.prepare.stage import PrepareResult, merge_parts, prepare
+from pipeline.prepare.video import RESIZE_MODES
 
 DEFAULTS = PrepareConfig()
 SOURCE = SourceSpec()
@@ -41,8 +45,8 @@ def _print_result(result: PrepareResult) -> None:
 @handles_errors
 def prepare_command(
     ctx: typer.Context,
-    source: str = typer.Option(
-        SOURCE.kind, help="hub | zip | dir | synthetic.", rich_help_panel=DATA_PANEL
+    source: Literal[SOURCES] = typer.Option(
+        SOURCE.kind, help="Where the segments come from.", rich_help_panel=DATA_PANEL
     ),
     path: Path | None = typer.Option(
         None, help="Chunk zip (zip) or extracted tree (dir).", rich_help_panel=DATA_PANEL
@@ -74,15 +78,15 @@ def prepare_command(
     size: int = typer.Option(
         DEFAULTS.size, help="Output frame side in pixels.", rich_help_panel=FRAMES
     ),
-    resize: str = typer.Option(
-        DEFAULTS.resize, help="squash (DCG) | center-crop.", rich_help_panel=FRAMES
+    resize: Literal[RESIZE_MODES] = typer.Option(
+        DEFAULTS.resize, help="squash: DCG's, the whole frame.", rich_help_panel=FRAMES
     ),
     jpeg_quality: int = typer.Option(
         DEFAULTS.jpeg_quality, help="JPEG quality 1-100.", rich_help_panel=FRAMES
     ),
-    grid_start: str = typer.Option(
+    grid_start: Literal[GRID_STARTS] = typer.Option(
         DEFAULTS.grid_start,
-        help="covered: the grid starts at the first frame after every log began | first-frame.",
+        help="covered: the grid starts at the first frame after every log began.",
         rich_help_panel=FRAMES,
     ),
     lead_lateral_m: float = typer.Option(
@@ -113,8 +117,8 @@ def prepare_command(
     max_uncovered_share: float = typer.Option(
         DEFAULTS.max_uncovered_share, rich_help_panel=FILTERS
     ),
-    split_by: str = typer.Option(
-        DEFAULTS.split_by, help="route | segment (DCG).", rich_help_panel=SPLIT
+    split_by: Literal[SPLIT_UNITS] = typer.Option(
+        DEFAULTS.split_by, help="segment: DCG's split.", rich_help_panel=SPLIT
     ),
     split: str = typer.Option(
         ",".join(f"{v:g}" for v in DEFAULTS.split_fractions),
@@ -142,7 +146,7 @@ def prepare_command(
     name: str | None = typer.Option(
         None, help="Alias for the dataset.", rich_help_panel=OUTPUT_PANEL
     ),
-    distributor: str = distributor_option(),
+    distributor: Literal[DISTRIBUTORS] = distributor_option(),
     ray_address: str | None = ray_address_option(),
 ) -> None:
     """Comma2k19 (hub, zip, folder or synthetic) to a prepared dataset of Parquet shards.

@@ -8,7 +8,7 @@ training.stages.RUN_DEFAULTS. Only the options given on the command line are pas
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import typer
 
@@ -25,8 +25,8 @@ from pipeline.cli.common import (
     out_console,
     workspace_of,
 )
-from training.dcg.config import DCG_OPTIM, PRESETS, DCGConfig
-from training.drive.config import DRIVE_OPTIM, DriveConfig
+from training.dcg.config import ATTENTION, DCG_OPTIM, PRESETS, TASKS, TELEMETRY, DCGConfig
+from training.drive.config import DIVERGENCES, DRIVE_OPTIM, INITS, SPACES, DriveConfig
 from training.settings import RUN_DEFAULTS, RUN_FIELDS, STAGES
 
 if TYPE_CHECKING:
@@ -90,8 +90,8 @@ def _opt(default, help: str, panel: str, *names: str):
 def train_command(
     ctx: typer.Context,
     config: Path | None = _opt(None, "TOML or JSON settings, or a run's config.json.", DATA_PANEL),
-    stage: str = _opt(
-        RUN_DEFAULTS["stage"], f"{' | '.join(STAGES)} (all: DCG then DRIVE).", DATA_PANEL
+    stage: Literal[STAGES] = _opt(
+        RUN_DEFAULTS["stage"], "all: DCG, then DRIVE from it.", DATA_PANEL
     ),
     dataset: str | None = _opt(
         None, "Dataset id or name (default: the embeddings' one).", DATA_PANEL
@@ -105,9 +105,13 @@ def train_command(
     ),
     resume: str | None = _opt(None, "Continue an interrupted DCG run by id.", DATA_PANEL),
     preset: str = _opt(RUN_DEFAULTS["preset"], f"{' | '.join(PRESETS)}.", MODEL_PANEL),
-    task: str = _opt(DCG.task, "angle | distance | multitask.", MODEL_PANEL),
-    telemetry: str = _opt(DCG.telemetry, "previous (DCG) | none.", MODEL_PANEL),
-    attention: str = _opt(DCG.attention, "auto | causal | bidirectional.", MODEL_PANEL),
+    task: Literal[tuple(TASKS)] = _opt(DCG.task, "What the heads predict.", MODEL_PANEL),
+    telemetry: Literal[TELEMETRY] = _opt(
+        DCG.telemetry, "previous: the last step's telemetry as input (DCG).", MODEL_PANEL
+    ),
+    attention: Literal[ATTENTION] = _opt(
+        DCG.attention, "auto: causal when telemetry is previous.", MODEL_PANEL
+    ),
     window: int = _opt(DCG.window, "Sliding window (8: 4 each side).", MODEL_PANEL),
     d_model: int | None = _opt(DCG.d_model, "Project inputs to this width (0: none).", MODEL_PANEL),
     heads: int = _opt(DCG.heads, "Attention heads.", MODEL_PANEL),
@@ -161,7 +165,7 @@ def train_command(
     lambda_si: float = _opt(DRIVE.lambda_si, "Weight of Si.", DRIVE_PANEL),
     lambda_co: float = _opt(DRIVE.lambda_co, "Weight of Co.", DRIVE_PANEL),
     lambda_so: float = _opt(DRIVE.lambda_so, "Weight of So.", DRIVE_PANEL),
-    divergence: str = _opt(DRIVE.divergence, "Co/So divergence, l1 | mse.", DRIVE_PANEL),
+    divergence: Literal[DIVERGENCES] = _opt(DRIVE.divergence, "Co/So divergence.", DRIVE_PANEL),
     adapter_hidden: int = _opt(DRIVE.adapter_hidden, "Adapter width (0: none).", DRIVE_PANEL),
     finetune_clip: bool = _opt(
         DRIVE.finetune_clip,
@@ -172,9 +176,9 @@ def train_command(
     pgd_steps: int = _opt(DRIVE.pgd_steps, "PGD steps.", PGD_PANEL),
     pgd_alpha: float = _opt(DRIVE.pgd_alpha, "PGD step size.", PGD_PANEL),
     pgd_eps: float = _opt(DRIVE.pgd_eps, "PGD ball radius.", PGD_PANEL),
-    pgd_space: str = _opt(DRIVE.pgd_space, "embedding | pixel.", PGD_PANEL),
+    pgd_space: Literal[SPACES] = _opt(DRIVE.pgd_space, "Where PGD perturbs.", PGD_PANEL),
     pgd_norm: str | None = _opt(DRIVE.pgd_norm, "l2 | linf (default by space).", PGD_PANEL),
-    pgd_init: str = _opt(DRIVE.pgd_init, "PGD start, random | zero.", PGD_PANEL),
+    pgd_init: Literal[INITS] = _opt(DRIVE.pgd_init, "PGD start.", PGD_PANEL),
     name: str | None = _opt(
         None, "Alias for the run (all: DRIVE's gets NAME-drive).", OUTPUT_PANEL
     ),

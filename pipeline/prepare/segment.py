@@ -18,6 +18,9 @@ from pipeline.prepare import align
 from pipeline.prepare import format as dataset_format
 from pipeline.prepare.video import RESIZE_MODES, decode_selected
 
+# --split-by: keep whole routes (default) or whole segments (DCG's split) in one split.
+SPLIT_UNITS = ("route", "segment")
+
 # Options whose command-line name is not the field name with dashes.
 OPTION_NAMES = {"split_fractions": "--split"}
 
@@ -82,7 +85,7 @@ class PrepareConfig:
         shares = (self.max_zero_speed_share, self.max_no_lead_share, self.max_uncovered_share)
         if not all(0 <= s <= 1 for s in shares):
             bad.append("the --max-*-share filters must be in [0, 1]")
-        if self.split_by not in ("route", "segment"):
+        if self.split_by not in SPLIT_UNITS:
             bad.append(f"--split-by must be route or segment, got {self.split_by!r}")
         fractions = self.split_fractions
         if len(fractions) != 3 or min(fractions) < 0 or abs(sum(fractions) - 1) > 1e-6:
