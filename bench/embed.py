@@ -42,7 +42,7 @@ def preloaded(ws: Workspace, dataset_id: str, clip: ClipModel) -> torch.Tensor:
     folder = ws.path(fmt.KIND, dataset_id)
     table = fmt.read_split(folder, "train", ["segment_id", "frame_index", "image"])
     frames = FrameDataset(
-        table.column("image").combine_chunks(),
+        fmt.image_bytes(table.column("image")),
         table.column("segment_id").to_pylist(),
         table.column("frame_index").to_pylist(),
         (),

@@ -147,16 +147,18 @@ def test_noise_and_results_do_not_depend_on_batch_size_or_workers(built, tmp_pat
         second = load_image_embeddings(other, again, "train", sigma).float()
         assert torch.allclose(first, second, atol=1e-3)
     table = fmt.read_split(ws.path(fmt.KIND, dataset_id), "test", ["segment_id", "frame_index"])
-    images = fmt.read_split(ws.path(fmt.KIND, dataset_id), "test", ["image"]).column("image")
+    images = fmt.image_bytes(
+        fmt.read_split(ws.path(fmt.KIND, dataset_id), "test", ["image"]).column("image")
+    )
     frames = FrameDataset(
-        images.combine_chunks(),
+        images,
         table.column("segment_id").to_pylist(),
         table.column("frame_index").to_pylist(),
         SIGMAS,
         clip.preprocess,
     )
     reordered = FrameDataset(
-        images.combine_chunks()[::-1],
+        images[::-1],
         table.column("segment_id").to_pylist()[::-1],
         table.column("frame_index").to_pylist()[::-1],
         SIGMAS,

@@ -4,7 +4,10 @@ The hex strings below were computed on the flat layout (commit 38a692f) with the
 they are the one legitimate hard-coded result in the suite, since they prove ids did not drift.
 The prepare and embed ids were re-pinned on purpose by issue 16 (synthetic raw SCHEMA_VERSION 2,
 whose segments sometimes start their logs after the first frame, and the new prepare parameters
-grid_start and lead_max_distance_m); the others are still the flat layout's.
+grid_start and lead_max_distance_m). Issue 19 re-pinned every id that depends on a dataset (dataset
+SCHEMA_VERSION 2: frames stored as the `datasets` Image feature): the prepare, embed, factory,
+toy dataset and image cache ids and the DCG and DRIVE run ids; the concept-set and text-cache
+ids are still the flat layout's.
 """
 
 from __future__ import annotations
@@ -36,15 +39,15 @@ def test_prepare_and_embed_ids_are_unchanged(tmp_path: Path) -> None:
     ws = Workspace(tmp_path)
     source = SourceSpec(kind="synthetic", segments=2, seconds=4.0, seed=3)
     prepared = prepare(ws, source=source, config=SMALL)
-    assert prepared.dataset_id == "165ef3a83646c21b"
+    assert prepared.dataset_id == "0b0e400ae5de0737"
     embedded = embed(ws, dataset=prepared.dataset_id, clip="tiny", concepts=[], noise=(0.1,))
-    assert embedded.image_id == "80ead8dbc776ba6b"
+    assert embedded.image_id == "b8c00f4c4ee4009f"
 
 
 def test_factory_and_toy_ids_are_unchanged(tmp_path: Path) -> None:
-    assert make_dataset(Workspace(tmp_path / "factory")) == "74176219d43551ff"
+    assert make_dataset(Workspace(tmp_path / "factory")) == "300ec4976920ad39"
     toy = toy_workspace(tmp_path / "toy")
-    assert (toy.dataset, toy.embeddings) == ("a5932026c8a0890d", "43dacacaccb3e3e1")
+    assert (toy.dataset, toy.embeddings) == ("d89aae480279c97f", "6a6a11209b33159c")
     assert (toy.concepts, toy.text) == ("1df6dc6c2eea2d82", "494d96fe8c87dfad")
 
 
@@ -53,6 +56,6 @@ def test_dcg_and_drive_run_ids_are_unchanged(tmp_path: Path) -> None:
     toy = toy_workspace(tmp_path)
     config = preset_config("demo", **DCG_TINY)
     dcg = train_dcg(toy.ws, embeddings=toy.embeddings, concepts=toy.concepts, config=config)
-    assert dcg.run_id == "e4c4f542c774ad67"
+    assert dcg.run_id == "69dd070136b3dbe2"
     drive = train_drive(toy.ws, from_run=dcg.run_id, config=drive_config("demo", **DRIVE_TINY))
-    assert drive.run_id == "364243644bcd13c7"
+    assert drive.run_id == "13c645aff33ed388"

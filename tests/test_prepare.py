@@ -62,14 +62,14 @@ def test_rows_follow_the_signals_on_the_boot_clock(prepared):
             elif r["lead_distance_m"] is not None:
                 assert r["lead_distance_m"] == pytest.approx(expected, abs=1.0)
             assert r["scene"]["weather"] in layout.SCENE_VALUES["weather"]
-            assert r["image"][:2] == b"\xff\xd8"  # JPEG
+            assert r["image"]["bytes"][:2] == b"\xff\xd8"  # JPEG
 
 
 def test_images_are_224_jpegs(prepared):
     import cv2
 
     row = dataset_rows(prepared[0])[0]
-    image = cv2.imdecode(np.frombuffer(row["image"], np.uint8), cv2.IMREAD_COLOR)
+    image = cv2.imdecode(np.frombuffer(row["image"]["bytes"], np.uint8), cv2.IMREAD_COLOR)
     assert image.shape == (224, 224, 3)
 
 
@@ -206,7 +206,7 @@ def test_truncated_zip_and_non_comma_folder_are_one_line_errors(prepared, tmp_pa
         (["--num-shards", "2", "--shard-index", "2"], "--shard-index"),
         (["--min-steps", "500"], "--min-steps"),
         (["--source", "ftp"], "--source"),
-        (["--grid-start", "last-frame"], "'last-frame' is not one of 'covered', 'first-frame'"),
+        (["--grid-start", "last-frame"], "'last-frame' is not one of"),
         (["--lead-max-distance-m", "0"], "--lead-max-distance-m"),
     ],
 )

@@ -67,7 +67,7 @@ def load_frames(
     captioned = np.array(captions.has_caption(), dtype=bool)
     table = table.filter(pa.array(captioned))
     captions = captions.subset(np.flatnonzero(captioned).tolist())
-    pixels, valid = _decode(table.column("image"), clip.preprocess, split)
+    pixels, valid = _decode(fmt.image_bytes(table.column("image")), clip.preprocess, split)
     if not valid.all():
         log.warning("%s: %d frames could not be decoded; left out", split, int((~valid).sum()))
     rows = np.flatnonzero(valid)

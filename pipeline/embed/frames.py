@@ -12,6 +12,7 @@ from pipeline.clip.models import FramePreprocess, decode_jpeg
 from pipeline.core.errors import InputDataError
 from pipeline.core.workspace import reading
 from pipeline.embed.cache import noise_seed
+from pipeline.prepare import format as fmt
 
 if TYPE_CHECKING:
     from pathlib import Path
@@ -82,6 +83,7 @@ def load_shard(path: Path, span: tuple[int, int] | None = None) -> pa.Table:
         missing = sorted(set(SHARD_COLUMNS) - set(pq.read_schema(path).names))
         if missing:
             raise InputDataError(f"{path}: not a dataset shard (no {', '.join(missing)} column)")
+        fmt.check_shard(path, pq.ParquetFile(path))
         if span is None:
             return pq.read_table(path, columns=list(SHARD_COLUMNS))
         file = pq.ParquetFile(path)

@@ -166,7 +166,7 @@ def _embed_shard(
 
     table = load_shard(shard, span)
     dataset = FrameDataset(
-        table.column("image").combine_chunks(),
+        fmt.image_bytes(table.column("image")),
         table.column("segment_id").to_pylist(),
         table.column("frame_index").to_pylist(),
         sigmas,

@@ -1,4 +1,10 @@
-"""The dataset's metadata: signal statistics and the Hugging Face style data card."""
+"""The dataset's metadata: signal statistics and the Hugging Face data card.
+
+The card is a `huggingface_hub` DatasetCard: its YAML header comes from DatasetCardData (the
+Hub's own schema: configs, `dataset_info` features with `dtype: image`, splits), its text from
+data_cards/dataset_card.md. It names no local path, so the same card is true after a copy or a
+`pipeline publish`.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +15,7 @@ from string import Template
 
 import numpy as np
 import pyarrow as pa
+from huggingface_hub import DatasetCard, DatasetCardData
 
 from pipeline.comma2k19 import layout
 from pipeline.prepare import format as fmt
@@ -46,21 +53,13 @@ def signal_stats(tables: dict[str, pa.Table]) -> dict:
     return stats
 
 
-def _features_yaml() -> str:
-    lines = []
-    for f in fmt.FRAME_SCHEMA:
-        if pa.types.is_struct(f.type):
-            lines.append(f"  - name: {f.name}\n    struct:")
-            for sub in f.type:
-                lines.append(f"    - name: {sub.name}\n      dtype: {_dtype(sub.type)}")
-        else:
-            lines.append(f"  - name: {f.name}\n    dtype: {_dtype(f.type)}")
-    return "\n".join(lines)
-
-
-def _dtype(t: pa.DataType) -> str:
-    names = {pa.string(): "string", pa.binary(): "binary", pa.bool_(): "bool"}
-    return names.get(t, str(t))
+def _feature(name: str, kind: pa.DataType) -> dict:
+    """One column as the Hub's `dataset_info.features` lists it (image, struct or dtype)."""
+    if name == fmt.IMAGE:
+        return {"name": name, "dtype": "image"}
+    if pa.types.is_struct(kind):
+        return {"name": name, "struct": [_feature(f.name, f.type) for f in kind]}
+    return {"name": name, "dtype": fmt.hf_feature(name, kind)["dtype"]}
 
 
 def _size_category(rows: int) -> str:
@@ -71,40 +70,57 @@ def _size_category(rows: int) -> str:
     return bounds.get(exponent, "10M<n<100M")
 
 
-def render_card(dataset_dir: Path, info: dict) -> str:
-    """The data card for a dataset from its info.json contents."""
-    config = info["parameters"]
-    splits = info["splits"]
-    source = info["source"]
+def card_data(info: dict) -> DatasetCardData:
+    """The card's YAML header: what the Hub reads to show and load the dataset."""
+    splits, source = info["splits"], info["source"]
     present = [s for s in fmt.SPLITS if splits.get(s, {}).get("frames")]
-    hub = source.get("source") == "hub"
-    rejects = info["rejections"]
+    return DatasetCardData(
+        license="mit",
+        pretty_name=f"Comma2k19 prepared for DCG ({source.get('source')})",
+        source_datasets=["commaai/comma2k19" if source.get("source") == "hub" else "original"],
+        task_categories=["robotics"],
+        tags=["driving", "comma2k19", "concept-bottleneck"],
+        size_categories=[_size_category(info["frames"])],
+        configs=[
+            {
+                "config_name": "default",
+                "data_files": [{"split": s, "path": f"data/{s}-*.parquet"} for s in present],
+            }
+        ],
+        dataset_info={
+            "features": [_feature(f.name, f.type) for f in fmt.FRAME_SCHEMA],
+            "splits": [
+                {"name": s, "num_bytes": splits[s]["bytes"], "num_examples": splits[s]["frames"]}
+                for s in present
+            ],
+            "dataset_size": sum(splits[s]["bytes"] for s in present),
+        },
+    )
+
+
+def render_card(info: dict) -> str:
+    """The data card for a dataset from its info.json contents."""
+    config, splits, rejects = info["parameters"], info["splits"], info["rejections"]
+    present = [s for s in fmt.SPLITS if splits.get(s, {}).get("frames")]
+    data = card_data(info)
     values = {
-        "pretty_name": f"Comma2k19 prepared for DCG ({source.get('source')})",
-        "source_datasets": "- commaai/comma2k19" if hub else "- original",
-        "size_category": _size_category(info["frames"]),
-        "data_files": "\n".join(f"  - split: {s}\n    path: data/{s}-*.parquet" for s in present),
-        "features": _features_yaml(),
-        "splits": "\n".join(
-            f"  - name: {s}\n    num_bytes: {splits[s]['bytes']}\n    "
-            f"num_examples: {splits[s]['frames']}"
-            for s in present
-        ),
-        "dataset_size": sum(splits[s]["bytes"] for s in present),
+        "pretty_name": data.pretty_name,
         "dataset_id": info["id"],
         "schema_version": fmt.SCHEMA_VERSION,
         "step_s": 1 / config["fps"],
-        "source_text": "\n".join(f"- {k}: `{v}`" for k, v in sorted(source.items())),
+        "source_text": source_text(info["source"]),
         "count_rows": "\n".join(
             f"| {s} | {splits[s]['segments']} | {splits[s]['frames']} |" for s in present
         ),
         "rejected": sum(rejects.values()),
         "reject_summary": ", ".join(f"{k}: {v}" for k, v in sorted(rejects.items())) or "none",
-        "data_dir": str(dataset_dir),
         "lead_reference": lead_reference(),
+        "column_dictionary": column_dictionary(),
+        "citations": CITATIONS,
         **config,
     }
-    return Template(TEMPLATE.read_text()).substitute(values)
+    body = Template(TEMPLATE.read_text()).substitute(values)
+    return str(DatasetCard(f"---\n{data.to_yaml()}\n---\n\n{body}"))
 
 
 def lead_reference() -> str:
@@ -121,3 +137,69 @@ def lead_reference() -> str:
 def config_dict(config: object) -> dict:
     """A dataclass config as plain JSON-able values."""
     return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}
+
+
+def source_text(source: dict) -> str:
+    """The source as a list; a local path shows as its last part (the card names no path)."""
+    lines = []
+    for key, value in sorted(source.items()):
+        if isinstance(value, str) and Path(value).is_absolute():
+            value = Path(value).name
+        lines.append(f"- {key}: `{value}`")
+    return "\n".join(lines)
+
+
+def column_dictionary() -> str:
+    """Every column of FRAME_SCHEMA with its type and meaning (units included), as a table."""
+    lines = ["| column | type | meaning |", "|---|---|---|"]
+    for f in fmt.FRAME_SCHEMA:
+        kind = "image" if f.name == fmt.IMAGE else str(f.type)
+        if pa.types.is_struct(f.type):
+            kind = "struct"
+        lines.append(f"| `{f.name}` | {kind} | {COLUMN_DOCS[f.name]} |")
+    return "\n".join(lines)
+
+
+COLUMN_DOCS = {
+    "segment_id": "Comma2k19 segment, `<dongle>|<route time>/<segment number>`",
+    "route_id": "the segment's route, `<dongle>|<route time>` (splits keep routes whole)",
+    "chunk": "Comma2k19 chunk number (1-10)",
+    "frame_index": "step within the segment at the dataset's fps, from 0",
+    "source_frame_index": "frame of the segment's 20 fps video this step took",
+    "t_boot": "the frame's time on the boot clock, seconds",
+    "image": "the frame, JPEG (a `datasets` Image: PIL image on load)",
+    "steering_angle_deg": "steering wheel angle, degrees (CAN), null outside CAN coverage",
+    "speed_mps": "vehicle speed, m/s (CAN), null outside CAN coverage",
+    "lead_distance_m": "distance to the lead vehicle, metres (radar), null without a lead",
+    "lead_rel_speed_mps": "lead vehicle's speed relative to ours, m/s (radar), null without",
+    "can_covered": "the frame lies within the CAN logs' coverage",
+    "split": "train, validation or test",
+    "scene": "synthetic data only: the rendered scene's attributes (time of day, weather, ...)",
+}
+CITATIONS = """```bibtex
+@article{schafer2018commute,
+  title   = {A Commute in Data: The comma2k19 Dataset},
+  author  = {Sch{\\"a}fer, Harald and Santana, Eder and Haden, Andrew and Biasini, Riccardo},
+  journal = {arXiv preprint arXiv:1812.05752},
+  year    = {2018}
+}
+@inproceedings{echterhoff2024gridlock,
+  title     = {Driving through the Concept Gridlock: Unraveling Explainability Bottlenecks in
+               Automated Driving},
+  author    = {Echterhoff, Jessica and Yan, An and Han, Kyungtae and Abdelraouf, Amr and
+               Gupta, Rohit and McAuley, Julian},
+  booktitle = {Proceedings of the IEEE/CVF Winter Conference on Applications of Computer
+               Vision (WACV)},
+  pages     = {7346--7355},
+  year      = {2024}
+}
+@misc{lai2024drive,
+  title        = {DRIVE: Dependable Robust Interpretable Visionary Ensemble Framework in
+                  Autonomous Driving},
+  author       = {Lai, Songning and Xue, Tianlang and Xiao, Hongru and Hu, Lijie and Wu, Jiemin
+                  and Feng, Ninghui and Guan, Runwei and Liao, Haicheng and Li, Zhenning and
+                  Yue, Yutao},
+  howpublished = {arXiv preprint},
+  year         = {2024}
+}
+```"""

@@ -273,7 +273,7 @@ def _read_segment(ref: SegmentRef, config: PrepareConfig, threads: int) -> Segme
         return SegmentOutcome(ref, reason=reason, detail=detail, summary=summary)
     columns = {
         "t_boot": t,
-        "image": [decoded.jpegs[i] for i in index.tolist()],
+        "image": [dataset_format.image_frame(decoded.jpegs[i]) for i in index.tolist()],
         "steering_angle_deg": steering.astype(np.float32),
         "speed_mps": speed_mps.astype(np.float32),
         "lead_distance_m": lead.distance_m.astype(np.float32),

@@ -12,7 +12,7 @@ import pyarrow.parquet as pq
 
 from pipeline.prepare import format as fmt
 
-ROW_GROUP_TARGET_BYTES = 64 * 1024 * 1024
+ROWS = fmt.ROW_GROUP_ROWS
 
 
 def assign_splits(
@@ -44,7 +44,7 @@ def assign_splits(
 
 
 def write_split(data_dir: Path, split: str, tables: Iterable[pa.Table]) -> list[dict]:
-    """Stream tables into shards of at most SHARD_MAX_BYTES with row groups of ~64 MB.
+    """Stream tables into shards of at most SHARD_MAX_BYTES with row groups of ROW_GROUP_ROWS.
 
     Returns one entry per shard (path, rows, bytes). Shards are renamed to their final
     `-of-N` names once N is known.
@@ -55,21 +55,23 @@ def write_split(data_dir: Path, split: str, tables: Iterable[pa.Table]) -> list[
     shards: list[dict] = []
     writer = None
     pending: list[pa.Table] = []
-    pending_bytes = 0
     shard_bytes = 0
 
-    def flush() -> None:
-        nonlocal pending, pending_bytes, shard_bytes
-        if pending:
-            table = pa.concat_tables(pending)
-            writer.write_table(table, row_group_size=table.num_rows)
-            shards[-1]["rows"] += table.num_rows
-            shard_bytes += pending_bytes
-        pending, pending_bytes = [], 0
+    def flush(everything: bool) -> None:
+        """Write the pending rows in whole row groups (the rest too when everything)."""
+        nonlocal pending
+        if not pending:
+            return
+        table = pa.concat_tables(pending)
+        rows = table.num_rows if everything else table.num_rows // ROWS * ROWS
+        if rows:
+            writer.write_table(table.slice(0, rows), row_group_size=ROWS)
+            shards[-1]["rows"] += rows
+        pending = [table.slice(rows)] if rows < table.num_rows else []
 
     for table in tables:
-        if writer is None or shard_bytes + pending_bytes + table.nbytes > fmt.SHARD_MAX_BYTES:
-            flush()
+        if writer is None or shard_bytes + table.nbytes > fmt.SHARD_MAX_BYTES:
+            flush(everything=True)
             if writer is not None:
                 writer.close()
             path = data_dir / f".{split}-{len(shards):05d}.partial"
@@ -77,10 +79,9 @@ def write_split(data_dir: Path, split: str, tables: Iterable[pa.Table]) -> list[
             shards.append({"tmp": path, "rows": 0})
             shard_bytes = 0
         pending.append(table.cast(fmt.FRAME_SCHEMA))
-        pending_bytes += table.nbytes
-        if pending_bytes >= ROW_GROUP_TARGET_BYTES:
-            flush()
-    flush()
+        shard_bytes += table.nbytes
+        flush(everything=False)
+    flush(everything=True)
     if writer is not None:
         writer.close()
     for i, shard in enumerate(shards):

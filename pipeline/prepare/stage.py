@@ -181,7 +181,6 @@ def _split_tables(kept: list[dict], where: dict[str, Path], split: str):
 
 def _finalize(
     staging: Path,
-    final: Path,
     parts_dirs: list[Path],
     config: PrepareConfig,
     description: dict,
@@ -232,7 +231,7 @@ def _finalize(
         "parameters": config_dict(config),
     }
     write_json_atomic(staging / fmt.INFO, info)
-    (staging / fmt.CARD).write_text(render_card(final, info))
+    (staging / fmt.CARD).write_text(render_card(info))
     return info
 
 
@@ -335,9 +334,7 @@ def _prepare_on(
         write_json_atomic(parts / LISTING_REJECTS, listing if shard_index == 0 else [])
         manifest.extra = {"source": resolved.description}
         if kind == fmt.KIND:
-            _finalize(
-                staging, ws.path(kind, artefact), [parts], config, resolved.description, dataset_id
-            )
+            _finalize(staging, [parts], config, resolved.description, dataset_id)
             shutil.rmtree(parts)
         else:
             write_json_atomic(
@@ -389,9 +386,7 @@ def merge_parts(ws: Workspace, *, parts: list[str], name: str | None = None) -> 
     ) as (staging, manifest):
         shutil.rmtree(staging / PARTS_DIR, ignore_errors=True)  # an interrupted single run's
         part_dirs = [ws.path("part", i) / PARTS_DIR for i in ids]
-        _finalize(
-            staging, ws.path(fmt.KIND, dataset_id), part_dirs, config, first["source"], dataset_id
-        )
+        _finalize(staging, part_dirs, config, first["source"], dataset_id)
         manifest.extra = {"source": first["source"], "merged_parts": ids}
     return _named(ws, _result(ws, fmt.KIND, dataset_id, False), name)
 

@@ -52,7 +52,7 @@ def _split_rows(
             "frame_index": frame_index,
             "source_frame_index": frame_index * 5,
             "t_boot": 100.0 + frame_index * 0.25,
-            "image": CORRUPT_JPEG if row in corrupt else jpeg.tobytes(),
+            "image": fmt.image_frame(CORRUPT_JPEG if row in corrupt else jpeg.tobytes()),
             "steering_angle_deg": float(rng.normal(0, 5)),
             "speed_mps": float(rng.uniform(10, 30)),
             "lead_distance_m": float(rng.uniform(5, 80)),

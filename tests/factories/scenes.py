@@ -75,7 +75,7 @@ def make_scene_dataset(
                             "frame_index": frame_index,
                             "source_frame_index": frame_index * 5,
                             "t_boot": 10.0 + frame_index / 4,
-                            "image": scene_frame(scene, rng),
+                            "image": fmt.image_frame(scene_frame(scene, rng)),
                             "can_covered": True,
                             "split": split,
                             "scene": scene,

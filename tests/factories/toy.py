@@ -76,7 +76,9 @@ def _split_table(split: str, segments: int, steps: int, rng: np.random.Generator
                 "frame_index": frame,
                 "source_frame_index": frame * 5,
                 "t_boot": frame * 0.25,
-                "image": _toy_jpegs()[(segment * steps + frame) % len(_toy_jpegs())],
+                "image": fmt.image_frame(
+                    _toy_jpegs()[(segment * steps + frame) % len(_toy_jpegs())]
+                ),
                 "steering_angle_deg": float(signals[frame, 0]),
                 "speed_mps": float(signals[frame, 2]),
                 "lead_distance_m": None

@@ -109,7 +109,7 @@ def load_view_clip(inputs: TrainInputs, ws: Workspace, device: str, train_tower:
 def pixel_view(ws: Workspace, inputs: TrainInputs, data: SplitData, clip: ClipModel) -> PixelView:
     """A pixel view over one split: its JPEG column (in memory) and the CLIP model."""
     table = fmt.read_split(dataset_path(ws, inputs), data.split, ["image"])
-    return PixelView(clip, data, table.column("image").combine_chunks())
+    return PixelView(clip, data, fmt.image_bytes(table.column("image")))
 
 
 def image_tower(clip: ClipModel) -> nn.Module:

@@ -188,7 +188,7 @@ def frame_images(
             )
         for row in table.to_pylist():
             if (row["segment_id"], row["frame_index"]) in wanted:
-                images[(row["segment_id"], row["frame_index"])] = row["image"]
+                images[(row["segment_id"], row["frame_index"])] = (row["image"] or {}).get("bytes")
     return images, ""
 
 
