@@ -254,7 +254,7 @@ def test_bad_input_is_a_one_line_error(tmp_path, monkeypatch, extra, code, needl
     ws = Workspace(tmp_path / "ws")
     make_dataset(ws, frames_per_split=2)
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
-    monkeypatch.setattr("pipeline.clip.source._cached_tag_file", lambda cfg: None)
+    monkeypatch.setattr("pipeline.clip.source.cached_tag_file", lambda cfg: None)
     checkpoint = tmp_path / "not-clip.pt"
     torch.save({"fc.weight": torch.zeros(2, 2)}, checkpoint)
     replace = {"NONCLIP": str(checkpoint)}

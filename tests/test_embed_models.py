@@ -92,7 +92,7 @@ def test_unknown_models_and_tags_are_usage_errors():
 def test_missing_pretrained_weights_offline_name_the_way_out(tmp_path, monkeypatch):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     monkeypatch.setattr(clip_source, "URL_CACHE", tmp_path / "clip-cache")
-    monkeypatch.setattr(clip_source, "_cached_tag_file", lambda cfg: None)
+    monkeypatch.setattr(clip_source, "cached_tag_file", lambda cfg: None)
     with pytest.raises(OfflineError) as caught:
         resolve_clip("ViT-B-32:openai")
     message = str(caught.value)

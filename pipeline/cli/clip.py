@@ -110,7 +110,7 @@ def train_command(
     ),
     init: str = typer.Option(
         default_of(train_clip, "init"),
-        help="tiny, NAME[:PRETRAINED], an open_clip folder, clip:ID.",
+        help="tiny, NAME[:PRETRAINED], hf-hub:ORG/REPO, an open_clip folder, clip:ID.",
         rich_help_panel=MODEL_PANEL,
     ),
     captions: Path | None = typer.Option(
@@ -199,7 +199,8 @@ def train_command(
 def check_command(
     ctx: typer.Context,
     clip: str = typer.Option(
-        default_of(check_clip, "clip"), help="tiny, NAME[:PRETRAINED], local-dir:PATH or clip:ID."
+        default_of(check_clip, "clip"),
+        help="tiny, NAME[:TAG], hf-hub:ORG/REPO, local-dir:PATH, clip:ID.",
     ),
     clip_checkpoint: Path | None = typer.Option(
         None, help="Local CLIP state dict for the --clip architecture."
@@ -226,3 +227,20 @@ def check_command(
         device=device,
     )
     _print_check(result)
+
+
+@clip_app.command("list")
+@handles_errors
+def list_command(ctx: typer.Context) -> None:
+    """The --clip specs usable here without a download: tiny, clip:ID, hf-hub:, ARCH:TAG."""
+    from pipeline.clip.catalog import local_clips
+
+    found, architectures = local_clips(workspace_of(ctx))
+    width = max(len(c.spec) for c in found)
+    for clip in found:
+        out_console.print(f"{clip.spec:<{width}}  {clip.kind:<10}  {clip.detail}", highlight=False)
+    out_console.print(
+        f"(any of {architectures} open_clip architectures, such as ViT-B-32 or ViT-B/32, "
+        "also builds untrained)",
+        highlight=False,
+    )

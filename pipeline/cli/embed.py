@@ -53,7 +53,7 @@ def embed_command(
     ),
     clip: str = typer.Option(
         DEFAULT_CLIP,
-        help="NAME[:PRETRAINED], tiny (offline, untrained), local-dir:PATH or clip:ID.",
+        help="NAME[:TAG], tiny (offline, untrained), hf-hub:ORG/REPO, local-dir:PATH, clip:ID.",
         rich_help_panel=MODEL_PANEL,
     ),
     clip_checkpoint: Path | None = typer.Option(

@@ -5,6 +5,9 @@ Specs:
   `ARCH`               any open_clip architecture (such as `ViT-B-32`), seeded random init
   `ARCH:TAG`           an open_clip pretrained tag (such as `ViT-B-32:openai`), local cache first
   `local-dir:PATH`     an open_clip folder: open_clip_config.json plus a weights file
+  `hf-hub:ORG/REPO`    an open_clip model repo on the Hugging Face Hub (config plus weights),
+                       from the local HF cache first, downloaded where the network allows
+Architecture names take open_clip's own forms too: `ViT-B/32` is `ViT-B-32`.
   `clip:REF`           a published workspace artefact of kind "clip" (same folder layout)
 A separate checkpoint (`--clip-checkpoint PATH`) loads a local state dict into `tiny` or `ARCH`.
 
@@ -35,6 +38,9 @@ LOCAL_DIR = "local-dir:"
 
 
 WORKSPACE_CLIP = "clip:"
+
+
+HF_HUB = "hf-hub:"
 
 
 CLIP_KIND = "clip"
@@ -167,8 +173,14 @@ def _preprocess_for(model_cfg: dict, overlay: dict) -> dict:
 def _unknown_model(arch: str) -> UsageError:
     return UsageError(
         f"unknown CLIP model {arch!r}: use tiny, an open_clip architecture such as ViT-B-32 "
-        "(optionally NAME:TAG, e.g. ViT-B-32:openai), local-dir:PATH or clip:ID"
+        "(optionally NAME:TAG, e.g. ViT-B-32:openai), hf-hub:ORG/REPO, local-dir:PATH or "
+        "clip:ID (pipeline clip list shows what is here)"
     )
+
+
+def arch_name(arch: str) -> str:
+    """open_clip's spelling of an architecture: 'ViT-B/32' -> 'ViT-B-32' (as open_clip maps it)."""
+    return arch.replace("/", "-")
 
 
 def _pretrained_cfg(arch: str, tag: str, memo_dir: Path | None) -> dict:
@@ -191,7 +203,7 @@ def _env_true(name: str) -> bool:
     return os.environ.get(name, "").strip().lower() in ("1", "true", "yes", "on")
 
 
-def _reachable(url: str) -> bool:
+def reachable(url: str) -> bool:
     """Whether a TCP connection to the url's host opens within a few seconds."""
     parsed = urlparse(url)
     try:
@@ -210,7 +222,7 @@ def _hf_candidates(hf_hub: str) -> tuple[str, list[str]]:
     return repo, ([f"{stem}.safetensors"] if suffix in (".bin", ".pth") else []) + [filename]
 
 
-def _cached_tag_file(cfg: dict) -> Path | None:
+def cached_tag_file(cfg: dict) -> Path | None:
     """The local file of a pretrained tag, from the Hugging Face cache or open_clip's url cache."""
     if cfg.get("hf_hub"):
         from huggingface_hub import try_to_load_from_cache
@@ -242,7 +254,7 @@ def _fetch_tag_file(arch: str, tag: str, cfg: dict) -> Path:
         f"get them on a machine with network via {how} and copy the cache over, or pass a local "
         f"weights file with --clip-checkpoint PATH; to run offline use --clip tiny (untrained)"
     )
-    if _env_true("HF_HUB_OFFLINE") or not endpoint or not _reachable(endpoint):
+    if _env_true("HF_HUB_OFFLINE") or not endpoint or not reachable(endpoint):
         raise OfflineError(message)
     import open_clip
 
@@ -315,13 +327,20 @@ def resolve_clip(
         return _resolve_dir("local-dir", folder, memo_dir, None)
     if spec.startswith(WORKSPACE_CLIP):
         return _resolve_workspace_clip(spec[len(WORKSPACE_CLIP) :], ws, memo_dir)
+    if spec.startswith(HF_HUB):
+        from pipeline.clip.hub_models import hub_model_dir
+
+        folder = hub_model_dir(spec[len(HF_HUB) :], OPEN_CLIP_CONFIG, WEIGHT_FILES)
+        return _resolve_dir(spec, folder, memo_dir, None)
     arch, _, tag = spec.partition(":")
+    arch = arch_name(arch)
+    spec = f"{arch}:{tag}" if tag else arch
     model_cfg = _builtin_config(arch) if arch else None
     if model_cfg is None:
         raise _unknown_model(arch or spec)
     if tag:
         cfg = _pretrained_cfg(arch, tag, memo_dir)
-        path = _cached_tag_file(cfg) or _fetch_tag_file(arch, tag, cfg)
+        path = cached_tag_file(cfg) or _fetch_tag_file(arch, tag, cfg)
         weights, overlay, quick_gelu = path, cfg, bool(cfg.get("quick_gelu", False))
     elif checkpoint is not None:
         if not checkpoint.is_file():
