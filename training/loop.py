@@ -24,6 +24,7 @@ import torch
 
 from pipeline.core.errors import PipelineError
 from pipeline.core.progress import progress_bar
+from pipeline.core.tensorboard import write_epochs
 from pipeline.core.workspace import atomic_path
 from training.checkpoints import load_checkpoint, model_payload, save_checkpoint
 from training.data import Batch, SplitData, batches, epoch_order
@@ -226,5 +227,6 @@ def fit(
             outcome.history.append(row)
             write_metrics(run_dir, outcome.history)
             _save_last(run_dir, model, optimizer, outcome, meta)
+            write_epochs(run_dir, [row])
             bar.update(0, completed=epoch, rate=f"val loss {row['val_loss']:.4f}")
     return outcome

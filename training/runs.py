@@ -4,6 +4,7 @@
     runs/<id>/checkpoints/best.pt  the model with the lowest validation loss
     runs/<id>/checkpoints/last.pt  the state after the last finished epoch (with optimiser)
     runs/<id>/metrics.parquet      one row per finished epoch
+    runs/<id>/tensorboard/         the same per-epoch metrics as TensorBoard scalars
     runs/<id>/manifest.json        the workspace manifest; `extra` holds the run summary
 
 While training, the folder is the run's staging folder (runs/.staging/<id>/); it is published

@@ -40,6 +40,7 @@ from pipeline.clip.source import (
 from pipeline.clip.train_config import TrainConfig
 from pipeline.clip.train_frames import TrainFrames, load_frames
 from pipeline.core.errors import InputDataError, UsageError
+from pipeline.core.tensorboard import TENSORBOARD_DIR, write_epochs
 from pipeline.core.workspace import (
     LATEST,
     MANIFEST,
@@ -170,6 +171,8 @@ def train_clip(
         metrics = fit(clip, train, validation, used, staging / RESUME_DIR / RESUME_FILE)
         shutil.rmtree(staging / RESUME_DIR, ignore_errors=True)
         save_clip_dir(clip, staging)
+        shutil.rmtree(staging / TENSORBOARD_DIR, ignore_errors=True)  # an interrupted try's
+        write_epochs(staging, metrics)
         pq.write_table(pa.Table.from_pylist(metrics, schema=METRICS_SCHEMA), staging / METRICS_FILE)
         manifest.extra = {
             "clip_untrained": False,
