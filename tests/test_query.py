@@ -5,15 +5,11 @@ from __future__ import annotations
 import json
 
 import pytest
-from typer.testing import CliRunner
 
-from pipeline.cli import app
 from pipeline.core.errors import UsageError
 from pipeline.core.workspace import Workspace
 from pipeline.results.query import format_result, run_query
-from tests.factories.results import DCG, DRIVE, metric_rows, write_sample
-
-runner = CliRunner()
+from tests.factories.results import DCG, DRIVE, metric_rows, query_cli, write_sample
 
 
 @pytest.fixture
@@ -23,24 +19,20 @@ def ws(tmp_path) -> Workspace:
     return ws
 
 
-def _query(ws: Workspace, *args: str):
-    return runner.invoke(app, ["--workspace", str(ws.root), "query", *args])
-
-
 def test_select_in_each_format(ws):
     sql = (
         "select run_id, count(*) as n from metrics where perturbation = 'p1' group by 1 order by 1"
     )
     expected = len([r for r in metric_rows(DCG) if r["perturbation"] == "p1"])
-    as_json = _query(ws, sql, "--format", "json")
+    as_json = query_cli(ws, sql, "--format", "json")
     assert as_json.exit_code == 0, as_json.output
     assert json.loads(as_json.output) == [
         {"run_id": DCG, "n": expected},
         {"run_id": DRIVE, "n": expected},
     ]
-    as_csv = _query(ws, sql, "-f", "csv")
+    as_csv = query_cli(ws, sql, "-f", "csv")
     assert as_csv.output.splitlines() == ["run_id,n", f"{DCG},{expected}", f"{DRIVE},{expected}"]
-    table = _query(ws, sql)
+    table = query_cli(ws, sql)
     lines = table.output.splitlines()
     assert lines[0].split() == ["run_id", "n"] and lines[-1] == "(2 rows)"
 
@@ -72,7 +64,7 @@ def test_joins_topk_with_concept_statements(ws):
     ],
 )
 def test_writes_are_refused(ws, sql, tmp_path):
-    result = _query(ws, sql)
+    result = query_cli(ws, sql)
     assert result.exit_code == 2, result.output
     assert "refused: pipeline query is read-only" in result.output
     assert len(result.output.strip().splitlines()) == 1
@@ -81,22 +73,22 @@ def test_writes_are_refused(ws, sql, tmp_path):
 
 def test_files_outside_results_are_unreachable(ws, tmp_path):
     (tmp_path / "secret.csv").write_text("a\n1\n")
-    result = _query(ws, f"select * from read_csv('{tmp_path / 'secret.csv'}')")
+    result = query_cli(ws, f"select * from read_csv('{tmp_path / 'secret.csv'}')")
     assert result.exit_code == 2 and "Permission Error" in result.output
 
 
 def test_syntax_error_is_one_line_exit_2(ws):
-    result = _query(ws, "selec * form metrics")
+    result = query_cli(ws, "selec * form metrics")
     assert result.exit_code == 2
     assert result.output.strip().startswith("error: SQL error: Parser Error: syntax error")
     assert len(result.output.strip().splitlines()) == 1
 
 
 def test_unknown_table_and_format(ws):
-    result = _query(ws, "select * from nope")
+    result = query_cli(ws, "select * from nope")
     assert result.exit_code == 2 and "nope" in result.output
     assert len(result.output.strip().splitlines()) == 1
-    bad = _query(ws, "select 1", "--format", "xml")
+    bad = query_cli(ws, "select 1", "--format", "xml")
     # --format is typed as a choice: click refuses the value before the command runs.
     assert bad.exit_code == 2 and "'xml' is not one of" in bad.output and "--format" in bad.output
     with pytest.raises(UsageError, match="--format must be one of table, csv, json"):

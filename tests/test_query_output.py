@@ -9,15 +9,12 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-from typer.testing import CliRunner
 
-from pipeline.cli import app
 from pipeline.core import environment
 from pipeline.core.workspace import Workspace
 from pipeline.results.query import run_query
-from tests.factories.results import DCG, DRIVE, metric_rows, write_sample
+from tests.factories.results import DCG, DRIVE, metric_rows, query_cli, write_sample
 
-runner = CliRunner()
 SQL = "select run_id, count(*) as n from metrics group by 1 order by 1"
 
 
@@ -28,14 +25,10 @@ def ws(tmp_path) -> Workspace:
     return ws
 
 
-def _query(ws: Workspace, *args: str):
-    return runner.invoke(app, ["--workspace", str(ws.root), "query", *args])
-
-
 def test_output_in_each_format(ws, tmp_path):
     expected = [tuple(r) for r in run_query(ws, SQL).rows]
     for name in ("out.csv", "out.json", "out.parquet"):
-        result = _query(ws, SQL, "--output", str(tmp_path / name))
+        result = query_cli(ws, SQL, "--output", str(tmp_path / name))
         assert result.exit_code == 0, result.output
         assert f"wrote 2 rows to {tmp_path / name}" in result.output
     csv_lines = (tmp_path / "out.csv").read_text().splitlines()
@@ -51,11 +44,11 @@ def test_output_in_each_format(ws, tmp_path):
 def test_output_refuses_existing_file_unless_force(ws, tmp_path):
     target = tmp_path / "out.csv"
     target.write_text("keep me\n")
-    refused = _query(ws, SQL, "--output", str(target))
+    refused = query_cli(ws, SQL, "--output", str(target))
     assert refused.exit_code != 0
     assert "exists; pass --force" in refused.output and len(refused.output.splitlines()) == 1
     assert target.read_text() == "keep me\n"
-    forced = _query(ws, SQL, "--output", str(target), "--force")
+    forced = query_cli(ws, SQL, "--output", str(target), "--force")
     assert forced.exit_code == 0 and target.read_text().startswith("run_id,n")
 
 
@@ -69,13 +62,13 @@ def test_output_refuses_existing_file_unless_force(ws, tmp_path):
     ],
 )
 def test_output_bad_values_are_one_line(ws, tmp_path, name, extra, message):
-    result = _query(ws, SQL, "--output", str(tmp_path / name), *extra)
+    result = query_cli(ws, SQL, "--output", str(tmp_path / name), *extra)
     assert result.exit_code != 0 and message in result.output, result.output
     assert len(result.output.strip().splitlines()) == 1
 
 
 def test_parquet_output_refuses_repeated_names(ws, tmp_path):
-    result = _query(ws, "select 1 as a, 2 as a", "--output", str(tmp_path / "o.parquet"))
+    result = query_cli(ws, "select 1 as a, 2 as a", "--output", str(tmp_path / "o.parquet"))
     assert result.exit_code != 0 and "distinct column names" in result.output
 
 

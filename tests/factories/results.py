@@ -111,3 +111,12 @@ def write_sample(ws: Workspace, *, untrained: bool = True) -> None:
             run_row(DRIVE, "drive", losses="ci,si,co,so", untrained=untrained),
         ],
     )
+
+
+def query_cli(ws: Workspace, *args: str):
+    """`pipeline --workspace WS query ARGS...` through typer's test runner."""
+    from typer.testing import CliRunner
+
+    from pipeline.cli import app
+
+    return CliRunner().invoke(app, ["--workspace", str(ws.root), "query", *args])
