@@ -58,6 +58,15 @@ LAYERS: dict[str, tuple[str, ...]] = {
     # The orchestrators of `pipeline train`: the stages they chain.
     "training.settings": ("pipeline.core", "training"),
     "training.stages": ("pipeline.core", "training"),
+    # `pipeline publish`: the artefacts' folders, their cards and the Hub client.
+    "pipeline.publish": (
+        "pipeline.core",
+        "pipeline.clip.hub_models",
+        "pipeline.clip.source",
+        "pipeline.results.tables",
+        "training.runs",
+        "pipeline.publish",
+    ),
     "pipeline.cli": EVERYTHING,
     "pipeline.demo": EVERYTHING,
     "pipeline": ("pipeline",),  # pipeline/__init__.py
