@@ -21,7 +21,7 @@ from training.data import batches
 from training.dcg import load_data, load_trained, train_dcg
 from training.drive import build_student, train_drive
 from training.drive_config import drive_config, parse_losses
-from training.drive_losses import divergence, topk_l1, topk_overlap
+from training.drive_losses import dependability_terms, divergence, topk_l1, topk_overlap
 from training.inputs import TRAIN, VALIDATION
 from training.loop import fit
 from training.pgd import random_start
@@ -63,17 +63,47 @@ def drive(ws: Workspace, teacher: str, **overrides):
     return train_drive(ws, from_run=teacher, config=drive_config("demo", **DRIVE_TINY | overrides))
 
 
-def test_topk_l1_sums_the_union_of_both_topk_sets_over_2k() -> None:
+def test_topk_l1_sums_each_topk_set_on_its_own_over_2k() -> None:
     a = torch.tensor([[[3.0, 2.0, 1.0, 0.0]]])
     b = torch.tensor([[[0.0, 1.0, 2.0, 5.0]]])
     valid = torch.ones(1, 1, dtype=torch.bool)
-    # k=1: T(a) = {0}, T(b) = {3}; |3 - 0| + |0 - 5| = 8, over 2k = 2
+    # k=1: S_a = {0}, S_b = {3}; |3 - 0| + |0 - 5| = 8, over 2k = 2
     assert float(topk_l1(a, b, 1, valid)) == pytest.approx(4.0)
-    # k=2: T(a) = {0, 1}, T(b) = {3, 2}: every index, 3 + 1 + 1 + 5 = 10 over 4
-    assert float(topk_l1(a, b, 2, valid)) == pytest.approx(2.5)
     assert float(topk_l1(a, a, 2, valid)) == 0.0
     assert float(topk_overlap(a, b, 2, valid)) == 0.0
     assert float(topk_overlap(a, a + 0.1, 2, valid)) == 1.0
+
+
+def test_topk_l1_matches_the_paper_by_hand_on_six_concepts() -> None:
+    """S_a = {0, 1, 2}, S_b = {0, 2, 4} share 0 and 2, which count twice (not once, as a union)."""
+    a = torch.tensor([[[6.0, 5.0, 4.0, 3.0, 2.0, 1.0]]])
+    b = torch.tensor([[[5.0, 0.0, 4.0, 1.0, 6.0, 2.0]]])
+    valid = torch.ones(1, 1, dtype=torch.bool)
+    # |a - b| = 1, 5, 0, 2, 4, 1: over S_a 1 + 5 + 0 = 6, over S_b 1 + 0 + 4 = 5; (6 + 5) / 6
+    assert float(topk_l1(a, b, 3, valid)) == pytest.approx(11 / 6)
+    assert float(topk_l1(b, a, 3, valid)) == pytest.approx(11 / 6)
+
+
+def test_cos_scale_divides_the_concept_terms_by_the_logit_scale() -> None:
+    a = torch.tensor([[[6.0, 5.0, 4.0, 3.0, 2.0, 1.0]]]) * 100
+    b = torch.tensor([[[5.0, 0.0, 4.0, 1.0, 6.0, 2.0]]]) * 100
+    valid = torch.ones(1, 1, dtype=torch.bool)
+    heads = {"angle": torch.zeros(1, 1)}
+    found = dependability_terms(
+        ("ci", "si", "co"),
+        valid=valid,
+        k1=3,
+        k2=3,
+        kind="l1",
+        student=(b, heads),
+        teacher=(a, heads),
+        perturbed=(a, heads),
+        divisor=100.0,
+    )
+    assert float(found["ci"]) == pytest.approx(11 / 6) and float(found["si"]) == pytest.approx(
+        11 / 6
+    )
+    assert float(found["co"]) == 0.0
 
 
 def test_divergences_average_heads_over_valid_frames() -> None:
@@ -192,6 +222,7 @@ def test_k_larger_than_the_concept_set_is_refused(
         ({"losses": "ci,sx"}, "'sx' is not one of ci, si, co, so"),
         ({"finetune_clip": True}, "--finetune-clip needs --pgd-space pixel"),
         ({"divergence": "kl"}, "--divergence"),
+        ({"concept_scale": "prob"}, "--concept-scale must be cos or logit, not 'prob'"),
     ],
 )
 def test_bad_drive_settings_are_usage_errors(overrides: dict, message: str) -> None:

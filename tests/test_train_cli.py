@@ -41,6 +41,9 @@ def test_bad_stage_and_option_values(tmp_path: Path) -> None:
     assert invoke(toy.ws.root, "--stage", "eval").exit_code == 2
     bad = invoke(toy.ws.root, "--stage", "dcg", "--telemetry", "future")
     assert bad.exit_code == 2 and "--telemetry" in bad.output
+    leak = invoke(toy.ws.root, "--stage", "dcg", "--attention", "bidirectional")
+    assert leak.exit_code == 2 and "use --telemetry none" in leak.output
+    assert len(leak.output.strip().splitlines()) == 1
     resume = invoke(toy.ws.root, "--stage", "drive", "--resume", "abc")
     assert resume.exit_code == 2 and "--resume continues a DCG run" in resume.output
 

@@ -93,6 +93,7 @@ def test_overrides_and_the_saved_config_round_trip() -> None:
         ({"angle_weight": 0.0, "distance_weight": 0.0}, "--angle-weight"),
         ({"dropout": 1.0}, "dropout"),
         ({"colour": "red"}, "unknown"),
+        ({"attention": "bidirectional"}, "leaks: .* use --telemetry none"),
     ],
 )
 def test_bad_settings_name_the_option(overrides: dict, option: str) -> None:
@@ -103,3 +104,8 @@ def test_bad_settings_name_the_option(overrides: dict, option: str) -> None:
 def test_unknown_preset_is_refused() -> None:
     with pytest.raises(UsageError, match="--preset"):
         preset_config("huge")
+
+
+def test_bidirectional_attention_without_telemetry_is_allowed() -> None:
+    config = preset_config("paper", attention="bidirectional", telemetry="none")
+    assert config.attention_mode == "bidirectional"

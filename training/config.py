@@ -115,6 +115,12 @@ class DCGConfig:
         for ok, message in checks:
             if not ok:
                 raise UsageError(message)
+        if self.attention == "bidirectional" and self.telemetry == "previous":
+            raise UsageError(
+                "--attention bidirectional with --telemetry previous leaks: frame t would read "
+                "its own target from frame t+1's telemetry; use --telemetry none (or --attention "
+                "causal)"
+            )
         if self.task == "multitask" and self.angle_weight + self.distance_weight == 0:
             raise UsageError("--angle-weight and --distance-weight cannot both be 0")
         return self

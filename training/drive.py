@@ -38,12 +38,14 @@ from training.checkpoints import load_checkpoint, model_from_checkpoint
 from training.data import Batch, SplitData, batches
 from training.drive_config import PRESETS, DriveConfig
 from training.drive_losses import (
+    COS,
     LOSS_NAMES,
     PERTURBED,
     dependability_terms,
     topk_overlap,
 )
 from training.drive_views import EmbeddingView, View, image_tower, load_view_clip, pixel_view
+from training.dropout import SharedMask
 from training.inputs import TRAIN, VALIDATION, TrainInputs
 from training.loop import fit
 from training.losses import supervised_terms
@@ -53,6 +55,8 @@ from training.pgd import pgd
 STAGE = "drive"
 TOTAL = "val_drive_loss"
 VAL_SEED_OFFSET = 7919  # the validation attack's own generator: same start every epoch
+# DCG's bottleneck feeds f 100 x cos (as DCG's code does); Ci/Si use config.concept_scale.
+BOTTLENECK_SCALE = "logit"
 CLIP_TOWER = "clip_visual"  # the student's submodule name for a fine-tuned CLIP image tower
 
 
@@ -77,11 +81,17 @@ def resolve_teacher(ws: Workspace, ref: str = LATEST) -> str:
     return run.id
 
 
+def concept_divisor(model: DCGModel, config: DriveConfig) -> float:
+    """What Ci and Si divide g by: the logit scale (the paper's cos g) or 1 (logit scale)."""
+    return float(model.g.logit_scale) if config.concept_scale == COS else 1.0
+
+
 def config_terms(
     config: DriveConfig,
     terms: tuple[str, ...],
     valid: Tensor,
     *,
+    divisor: float = 1.0,
     student: tuple[Tensor, dict[str, Tensor]],
     teacher: tuple[Tensor, dict[str, Tensor]] | None = None,
     perturbed: tuple[Tensor, dict[str, Tensor]] | None = None,
@@ -89,6 +99,7 @@ def config_terms(
     """dependability_terms with the config's top-k sizes (k1, k2) and output divergence."""
     return dependability_terms(
         terms,
+        divisor=divisor,
         valid=valid,
         k1=config.k1,
         k2=config.k2,
@@ -111,12 +122,15 @@ def attack(
     """PGD on the student (in eval mode) maximising the sum of the perturbation terms."""
     was_training = model.training
     model.eval()
+    divisor = concept_divisor(model, config)
     with torch.no_grad():
         reference = model(view.embed(x, batch.valid), batch.signals, batch.valid)
 
     def objective(delta: Tensor) -> Tensor:
         moved = model(view.embed(x + delta, batch.valid), batch.signals, batch.valid)
-        found = config_terms(config, terms, batch.valid, student=reference, perturbed=moved)
+        found = config_terms(
+            config, terms, batch.valid, student=reference, perturbed=moved, divisor=divisor
+        )
         return torch.stack(list(found.values())).sum()
 
     delta = pgd(
@@ -148,6 +162,7 @@ class DriveLoss:
     def __call__(self, model: DCGModel, batch: Batch) -> dict[str, Tensor]:
         active = self.config.active
         x = self.view.start(batch)
+        mask = SharedMask(x.device)
         output = model(self.view.embed(x, batch.valid), batch.signals, batch.valid)
         terms = supervised_terms(output, model.normalise(batch.targets))
         if not active:
@@ -159,13 +174,15 @@ class DriveLoss:
         chosen = tuple(t for t in PERTURBED if t in active)
         if chosen:
             delta = attack(model, self.view, x, batch, chosen, self.config)
-            moved = self.view.embed(x + delta, batch.valid)
-            perturbed = model(moved, batch.signals, batch.valid)
+            with mask.replay():  # the clean pass's dropout masks: So is 0 at eps = 0
+                moved = self.view.embed(x + delta, batch.valid)
+                perturbed = model(moved, batch.signals, batch.valid)
         terms.update(
             config_terms(
                 self.config,
                 active,
                 batch.valid,
+                divisor=concept_divisor(model, self.config),
                 student=output,
                 teacher=teacher,
                 perturbed=perturbed,
@@ -208,7 +225,13 @@ def dependability_metrics(
             moved = model(view.embed(x + delta, batch.valid), batch.signals, batch.valid)
             reference = teacher(batch.images, batch.signals, batch.valid)
         found = config_terms(
-            config, LOSS_NAMES, batch.valid, student=clean, teacher=reference, perturbed=moved
+            config,
+            LOSS_NAMES,
+            batch.valid,
+            student=clean,
+            teacher=reference,
+            perturbed=moved,
+            divisor=concept_divisor(model, config),
         )
         found["topk_teacher"] = topk_overlap(
             reference.concepts, clean.concepts, config.k1, batch.valid
@@ -445,6 +468,7 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
         "teacher": trained.run_id,
         "config": {**teacher_config, **config.id_params()},
         "drive": config.id_params(),
+        "bottleneck_scale": BOTTLENECK_SCALE,
         "teacher_config": teacher_config,
         "inputs": inputs.to_dict(),
     }

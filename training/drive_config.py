@@ -6,7 +6,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 from pipeline.errors import UsageError
 from training.config import RUNTIME_FIELDS, optimiser_checks
-from training.drive_losses import DIVERGENCES, LOSS_NAMES
+from training.drive_losses import CONCEPT_SCALES, COS, DIVERGENCES, LOSS_NAMES
 from training.pgd import PGDConfig
 
 NO_LOSSES = "none"
@@ -37,6 +37,7 @@ class DriveConfig:
     k1: int = 10
     k2: int = 10
     divergence: str = "l1"
+    concept_scale: str = COS
     adapter_hidden: int = 128
     finetune_clip: bool = False
     pgd_steps: int = 5
@@ -89,6 +90,10 @@ class DriveConfig:
             (
                 self.divergence in DIVERGENCES,
                 f"--divergence must be l1 or mse, not {self.divergence!r}",
+            ),
+            (
+                self.concept_scale in CONCEPT_SCALES,
+                f"--concept-scale must be cos or logit, not {self.concept_scale!r}",
             ),
             (min(self.k1, self.k2) >= 1, f"--k1 and --k2 must be >= 1, not {self.k1}, {self.k2}"),
             (all(self.weight(t) >= 0 for t in LOSS_NAMES), "the lambdas must be >= 0"),

@@ -4,10 +4,13 @@ Concept vectors are [B, T, k] (g or g~ of a frame), predictions are the heads' n
 outputs {target: [B, T]}; `valid` [B, T] marks real (not padded) frames, and every term is a
 mean over the valid frames.
 
-- Ci = topk_l1(g(x), g~(x), k1), Si = topk_l1(g~(x), g~(x + eps), k2): per frame, the L1
-  distance over the union of both vectors' top-k index sets, divided by 2k (the paper's
-  surrogate for 1 - V_k, which is not differentiable). The index sets are chosen without
-  gradient; the gradient flows through the selected values of both vectors.
+- Ci = topk_l1(g(x), g~(x), k1), Si = topk_l1(g~(x), g~(x + eps), k2): per frame, the paper's
+  surrogate for 1 - V_k (which is not differentiable), (||a_Sa - b_Sa||_1 + ||a_Sb - b_Sb||_1)
+  / 2k with S_a, S_b the two vectors' top-k index sets, each set summed on its own (a concept
+  in both sets counts twice). The index sets are chosen without gradient; the gradient flows
+  through the selected values of both vectors. The caller chooses the scale: the paper's
+  g(x) = cos(image, statement) (`cos`, the default: concepts / logit_scale) or DCG's
+  bottleneck input 100 x cos (`logit`).
 - Co = divergence(f~(g~(x)), f(g(x))), So = divergence(f~(g~(x)), f~(g~(x + eps))), with
   `l1` (mean absolute difference, the default) or `mse`, averaged over the heads.
 """
@@ -21,6 +24,9 @@ LOSS_NAMES = ("ci", "si", "co", "so")
 # The terms that compare a clean input with a perturbed one (the only ones PGD can move).
 PERTURBED = ("si", "so")
 DIVERGENCES = ("l1", "mse")
+# The scale Ci and Si are computed on: the paper's cosine, or DCG's logit-scaled bottleneck.
+COS, LOGIT = "cos", "logit"
+CONCEPT_SCALES = (COS, LOGIT)
 
 
 def topk_mask(scores: Tensor, k: int) -> Tensor:
@@ -38,10 +44,12 @@ def masked_mean(values: Tensor, valid: Tensor) -> Tensor:
 
 
 def topk_l1(a: Tensor, b: Tensor, k: int, valid: Tensor) -> Tensor:
-    """sum over T_k(a) | T_k(b) of |a_i - b_i|, divided by 2k, averaged over valid frames."""
-    union = topk_mask(a, k) | topk_mask(b, k)
-    per_frame = torch.where(union, (a - b).abs(), torch.zeros_like(a)).sum(-1) / (2 * k)
-    return masked_mean(per_frame, valid)
+    """(sum over T_k(a) + sum over T_k(b)) of |a_i - b_i|, over 2k, averaged over valid frames."""
+    gap = (a - b).abs()
+    zero = torch.zeros_like(gap)
+    own = torch.where(topk_mask(a, k), gap, zero).sum(-1)
+    other = torch.where(topk_mask(b, k), gap, zero).sum(-1)
+    return masked_mean((own + other) / (2 * k), valid)
 
 
 def divergence(a: dict[str, Tensor], b: dict[str, Tensor], valid: Tensor, kind: str) -> Tensor:
@@ -70,15 +78,18 @@ def dependability_terms(
     student: tuple[Tensor, dict[str, Tensor]],
     teacher: tuple[Tensor, dict[str, Tensor]] | None = None,
     perturbed: tuple[Tensor, dict[str, Tensor]] | None = None,
+    divisor: float = 1.0,
 ) -> dict[str, Tensor]:
     """The chosen terms from (concepts, predictions) of the student on x, the teacher on x and
-    the student on x + eps (teacher needed for ci/co, perturbed for si/so)."""
+    the student on x + eps (teacher needed for ci/co, perturbed for si/so); Ci and Si see the
+    concept vectors divided by `divisor` (the logit scale for the paper's cosine scale)."""
     concepts, predictions = student
+    concepts = concepts / divisor
     terms: dict[str, Tensor] = {}
     if "ci" in losses:
-        terms["ci"] = topk_l1(teacher[0], concepts, k1, valid)
+        terms["ci"] = topk_l1(teacher[0] / divisor, concepts, k1, valid)
     if "si" in losses:
-        terms["si"] = topk_l1(concepts, perturbed[0], k2, valid)
+        terms["si"] = topk_l1(concepts, perturbed[0] / divisor, k2, valid)
     if "co" in losses:
         terms["co"] = divergence(predictions, teacher[1], valid, kind)
     if "so" in losses:
