@@ -34,7 +34,7 @@ from pipeline.workspace import LOCKS, Workspace, atomic_path, file_lock, reading
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: `bias` became mean_error (signed) and abs_mean_error
 RESULTS_DIR = "results"
 VERSION_KEY = b"pipeline.results.schema_version"
 KEY_SEPARATOR = "\x1f"
@@ -49,7 +49,7 @@ PGD = "pgd"
 PERTURBATIONS = (CLEAN, P1, P2, P2_RETRAIN, P3, PGD)
 # Values of the `task` and `metric` columns of `metrics`.
 CONCEPTS_TASK = "concepts"
-REGRESSION_METRICS = ("mae", "bias", "mean_error", "rmse")
+REGRESSION_METRICS = ("mae", "mean_error", "abs_mean_error", "rmse")
 OVERLAP = "overlap"
 TEACHER_OVERLAP = "teacher_overlap"
 

@@ -171,7 +171,7 @@ def test_grid_writes_every_condition_with_counts(etoy):
     data = load_data(etoy.ws, load_trained(etoy.ws, etoy.dcg).inputs, "test", 240)
     with_lead = int(np.isfinite(data.signals[:, 1]).sum())
     clean_distance = [r for r in rows if r["perturbation"] == "clean" and r["task"] == "distance"]
-    assert {r["metric"] for r in clean_distance} == {"mae", "bias", "mean_error", "rmse"}
+    assert {r["metric"] for r in clean_distance} == {"mae", "mean_error", "abs_mean_error", "rmse"}
     assert {r["n"] for r in clean_distance} == {with_lead} and with_lead < data.rows
     assert _value(rows, "clean", "angle", "mae") == pytest.approx(
         result.summary["clean"]["angle mae"]
@@ -318,13 +318,15 @@ def test_attack_config_keeps_a_drive_runs_embedding_eps():
     assert attack_config({"drive": {"pgd_eps": 0.3, "pgd_space": "pixel"}}, None, 4).pgd_eps == 0.08
 
 
-def test_error_metrics_exclude_missing_and_report_absolute_bias():
+def test_error_metrics_exclude_missing_and_report_abs_mean_error():
     pred = np.array([1.0, 2.0, 5.0, 7.0])
     target = np.array([2.0, 4.0, np.nan, 6.0])
     found = error_metrics(pred, target)
     assert found["n"] == 3
     assert found["mae"] == pytest.approx(4 / 3)
-    assert found["mean_error"] == pytest.approx(-2 / 3) and found["bias"] == pytest.approx(2 / 3)
+    assert found["mean_error"] == pytest.approx(-2 / 3) and found[
+        "abs_mean_error"
+    ] == pytest.approx(2 / 3)
     assert found["rmse"] == pytest.approx(np.sqrt(6 / 3))
 
 

@@ -204,3 +204,17 @@ def test_a_narrower_re_evaluation_keeps_the_conditions_it_did_not_recompute(tmp_
     first, second = ({key(r): r["value"] for r in table} for table in (metric_rows("r1"), again))
     for row in rows:
         assert row["value"] == second.get(key(row), first[key(row)])
+
+
+def test_a_version_1_table_with_bias_rows_asks_for_a_rerun(tmp_path):
+    """Version 1 called |mean error| `bias`; its rows would mix meanings with today's names."""
+    ws = Workspace(tmp_path)
+    res.replace_rows(ws, "metrics", metric_rows(DCG))
+    path = res.table_path(ws, "metrics")
+    table = pq.read_table(path)
+    old = table.schema.with_metadata({res.VERSION_KEY: b"1"})
+    pq.write_table(table.cast(old), path)
+    with pytest.raises(
+        InputDataError, match=r"version 1, this tool writes 2\); move it away and run"
+    ):
+        res.connect(ws)

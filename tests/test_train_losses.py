@@ -52,11 +52,17 @@ def test_multitask_loss_weights_angle_and_distance() -> None:
     assert DCGConfig(task="angle").loss_weights == {"angle": 1.0}
 
 
-def test_metrics_mask_missing_and_report_bias() -> None:
+def test_metrics_mask_missing_and_report_mean_error() -> None:
     pred = np.array([1.0, 3.0, 5.0])
     target = np.array([2.0, 2.0, np.nan])
     metrics = regression_metrics(pred, target)
-    assert metrics == {"mae": 1.0, "rmse": 1.0, "bias": 0.0, "frames": 2}
+    assert metrics == {
+        "mae": 1.0,
+        "rmse": 1.0,
+        "mean_error": 0.0,
+        "abs_mean_error": 0.0,
+        "frames": 2,
+    }
     assert constant_metrics(2.0, np.array([1.0, 5.0, np.nan]))["mae"] == 2.0
 
 

@@ -84,14 +84,14 @@ def load_data(ws: Workspace, inputs: TrainInputs, split: str, max_steps: int, si
 
 
 def run_summary(history: list[dict], best_epoch: int, targets: tuple[str, ...]) -> dict:
-    """Per head at the best epoch: validation MAE, RMSE, bias and the train-mean baseline MAE."""
+    """Per head at the best epoch: validation MAE, RMSE, mean error, train-mean baseline MAE."""
     row = next(r for r in history if r["epoch"] == best_epoch)
     return {
         name: {
             "val_mae": row[f"val_{name}_mae"],
             "baseline_mae": row[f"baseline_{name}_mae"],
             "val_rmse": row[f"val_{name}_rmse"],
-            "val_bias": row[f"val_{name}_bias"],
+            "val_mean_error": row[f"val_{name}_mean_error"],
         }
         for name in targets
     }

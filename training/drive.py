@@ -337,7 +337,7 @@ def _summary(history: list[dict], best: int, teacher_summary: dict) -> dict:
             "mae_ratio": mae / theirs["val_mae"] if theirs["val_mae"] else float("nan"),
             "baseline_mae": row[f"baseline_{name}_mae"],
             "val_rmse": row[f"val_{name}_rmse"],
-            "val_bias": row[f"val_{name}_bias"],
+            "val_mean_error": row[f"val_{name}_mean_error"],
         }
     return out
 

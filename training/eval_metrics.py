@@ -1,7 +1,7 @@
 """Evaluation metrics: per-task error figures with counts, and top-k concept overlap.
 
-`bias` here is the absolute mean error |mean(prediction - target)|, the figure DCG published
-as "MAE"; `mean_error` keeps its sign. Frames without a target (no lead, undecodable image)
+`abs_mean_error` is |mean(prediction - target)|, the figure DCG published as "MAE";
+`mean_error` keeps its sign. Frames without a target (no lead, undecodable image)
 are left out, and `n` counts the frames that entered each figure.
 """
 
@@ -14,12 +14,12 @@ from training.metrics import regression_metrics
 
 
 def error_metrics(pred: np.ndarray, target: np.ndarray) -> dict[str, float]:
-    """mae, bias (absolute mean error), mean_error, rmse and n over the frames with a target."""
+    """mae, mean_error, abs_mean_error, rmse and n over the frames with a target."""
     found = regression_metrics(pred, target)
     return {
         "mae": found["mae"],
-        "bias": abs(found["bias"]),
-        "mean_error": found["bias"],
+        "mean_error": found["mean_error"],
+        "abs_mean_error": found["abs_mean_error"],
         "rmse": found["rmse"],
         "n": found["frames"],
     }

@@ -1,7 +1,7 @@
 """Regression metrics in raw units, over the frames whose target is known.
 
-`bias` is the mean signed error (prediction - target): what DCG published as "MAE" was the
-absolute value of this mean, so `abs(bias)` reproduces their figure.
+`mean_error` is the mean signed error (prediction - target) and `abs_mean_error` its absolute
+value, the figure DCG published as "MAE" (one name per meaning, everywhere).
 """
 
 from __future__ import annotations
@@ -10,15 +10,18 @@ import numpy as np
 
 
 def regression_metrics(pred: np.ndarray, target: np.ndarray) -> dict[str, float]:
-    """MAE, RMSE, bias and frame count where target is finite (NaN metrics when none is)."""
+    """MAE, RMSE, mean_error, abs_mean_error and frame count where target is finite (NaN
+    metrics when none is)."""
     mask = np.isfinite(target)
     if not mask.any():
-        return {"mae": float("nan"), "rmse": float("nan"), "bias": float("nan"), "frames": 0}
+        nan = float("nan")
+        return {"mae": nan, "rmse": nan, "mean_error": nan, "abs_mean_error": nan, "frames": 0}
     err = pred[mask].astype(np.float64) - target[mask].astype(np.float64)
     return {
         "mae": float(np.abs(err).mean()),
         "rmse": float(np.sqrt((err**2).mean())),
-        "bias": float(err.mean()),
+        "mean_error": float(err.mean()),
+        "abs_mean_error": float(abs(err.mean())),
         "frames": int(mask.sum()),
     }
 

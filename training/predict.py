@@ -30,7 +30,7 @@ class Predictions:
         return self.targets[:, SIGNALS.index(name)]
 
     def metrics(self) -> dict[str, dict[str, float]]:
-        """MAE, RMSE, bias and frame count per predicted target."""
+        """MAE, RMSE, mean_error, abs_mean_error and frame count per predicted target."""
         return {name: regression_metrics(v, self.target(name)) for name, v in self.values.items()}
 
     def table(self) -> pa.Table:

@@ -20,7 +20,7 @@ from pipeline.errors import InputDataError, NotFoundError, UsageError
 from pipeline.workspace import STAGING, Workspace, artifact_id, write_json_atomic
 
 KIND = "run"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: per-head `bias` columns became mean_error and abs_mean_error
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.parquet"
 CHECKPOINT_DIR = "checkpoints"

@@ -31,11 +31,13 @@ def print_run(result: RunResult) -> None:
         highlight=False,
     )
     out_console.print(f"best epoch {result.best_epoch} of {result.epochs}", highlight=False)
-    out_console.print("validation      model MAE   train-mean MAE   RMSE     bias", highlight=False)
+    out_console.print(
+        "validation      model MAE   train-mean MAE   RMSE   mean error", highlight=False
+    )
     for name, row in result.summary.items():
         out_console.print(
             f"{name:<14} {row['val_mae']:>10.3f} {row['baseline_mae']:>16.3f} "
-            f"{row['val_rmse']:>8.3f} {row['val_bias']:>8.3f}",
+            f"{row['val_rmse']:>8.3f} {row['val_mean_error']:>10.3f}",
             highlight=False,
         )
 
