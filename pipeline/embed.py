@@ -641,3 +641,20 @@ def load_text_embeddings(ws: Workspace, ref: str) -> torch.Tensor:
 def logit_scale(ws: Workspace, ref: str) -> float:
     """CLIP's logit scale for the model that made an image or text cache."""
     return float(ws.manifest(KIND, ws.resolve(KIND, ref)).extra["logit_scale"])
+
+
+def encode_split(
+    clip: ClipModel, folder: Path, dataset: Path, split: str, *, batch_size: int, workers: int
+) -> np.ndarray:
+    """One split's clean frames through `clip` (embed's loader ring and preprocessing), written
+    to folder/image/{split}.npy and returned memory-mapped: P3 re-encodes with a noisy CLIP."""
+    _embed_split(clip, folder, dataset, split, (), batch_size, workers)
+    shutil.rmtree(folder / PROGRESS_DIR, ignore_errors=True)
+    return np.load(folder / image_file(split), mmap_mode="r")
+
+
+def read_statements(ws: Workspace, text_ref: str) -> list[str]:
+    """The statements a text cache embedded, in its row order."""
+    path = ws.path(KIND, text_ref) / STATEMENTS_FILE
+    with reading(path):
+        return path.read_text(encoding="utf-8").splitlines()

@@ -44,6 +44,7 @@ KIND_DIRS = {
     "embeddings": "embeddings",
     "run": "runs",
     "clip": "clip",
+    "noisy_clip": "noisy-clip",
 }
 RECORDED_PACKAGES = (
     "pipeline",

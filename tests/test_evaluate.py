@@ -46,7 +46,9 @@ runner = CliRunner()
 SMALL = {"train": 4, "validation": 2, "test": 2}
 STEPS = 20
 K = 3
-FAST = EvalGrid(p3_draws=2, ks=(K, 5))
+# The toy caches are not made by a loadable CLIP: P3 perturbs the run's own parameters here
+# (test_p3_clip covers the paper's scope with the tiny CLIP).
+FAST = EvalGrid(p3_draws=2, ks=(K, 5), p3_scope="head")
 
 
 @dataclass(frozen=True)
@@ -176,8 +178,6 @@ def test_grid_writes_every_condition_with_counts(etoy):
     assert _value(rows, "clean", "angle", "mae") == pytest.approx(
         result.summary["clean"]["angle mae"]
     )
-    # DCG's g has no trained parameters: parameter noise cannot move its concepts
-    assert _value(rows, "p3", "concepts", "overlap", 0.03, K, 1) == 1.0
     assert _value(rows, "p1", "concepts", "overlap", 0.1, K) < 1.0
     assert _value(rows, "p2", "concepts", "overlap", 0.15, K) < 1.0
     assert not [r for r in rows if r["metric"] == "teacher_overlap"]
@@ -231,7 +231,11 @@ def test_bare_evaluate_takes_latest_dcg_and_drive(etoy):
 
 def test_cli_evaluate_then_query(etoy):
     args = ["--workspace", str(etoy.ws.root), "evaluate", "--run", etoy.dcg[:6], "--p2", "none"]
-    result = runner.invoke(app, [*args, "--p3", "0.02", "--p3-draws", "2", "--k", "3"])
+    refused = runner.invoke(app, [*args, "--p3", "0.02", "--k", "3"])
+    assert refused.exit_code != 0 and "pass --p3-scope head" in refused.output
+    assert len(refused.output.strip().splitlines()) == 1
+    p3 = ["--p3", "0.02", "--p3-draws", "2", "--p3-scope", "head"]
+    result = runner.invoke(app, [*args, *p3, "--k", "3"])
     assert result.exit_code == 0, result.output
     assert f"evaluated: run {etoy.dcg}" in result.output
     query = "select count(*) as n from metrics where perturbation='p1'"
@@ -248,6 +252,7 @@ def test_cli_evaluate_then_query(etoy):
         ("--pgd-eps", "-0.1", "--pgd-eps level -0.1 is out of range"),
         ("--k", "9", "--k 9 is outside 1..8"),
         ("--p3-draws", "0", "--p3-draws 0"),
+        ("--p3-scope", "clip", "--p3-scope must be model or head, not 'clip'"),
     ],
 )
 def test_bad_levels_are_one_line_usage_errors(etoy, option, value, needle):

@@ -34,15 +34,18 @@ from concept_sets.registry import load_set
 from pipeline import embed
 from pipeline import results as res
 from pipeline.clip_models import resolve_device
-from pipeline.errors import NotFoundError, UsageError
+from pipeline.errors import InputDataError, NotFoundError, PipelineError, UsageError
 from pipeline.progress import progress_bar
 from pipeline.workspace import Workspace, reading
 from training import runs as run_layout
 from training.config import config_from_dict
 from training.data import SplitData
 from training.dcg import TrainedModel, load_data, load_trained, read_saved, train_dcg
+from training.drive_views import load_view_clip
 from training.eval_metrics import check_k, error_metrics, mean_overlap, topk_indices
 from training.inputs import text_embeddings
+from training.p3 import MODEL as P3_MODEL
+from training.p3 import check_scope, draw_seed, noisy_images, noisy_text
 from training.perturbations import (
     DEFAULT_P1,
     DEFAULT_P2,
@@ -84,11 +87,13 @@ class EvalGrid:
     ks: tuple[int, ...] = DEFAULT_K
     seed: int = 0
     p2_mode: str = P2_SWAP
+    p3_scope: str = P3_MODEL
 
     def validate(self) -> EvalGrid:
         """Levels in range, at least one draw and one k; returns the grid with sorted levels."""
         if self.p2_mode not in P2_MODES:
             raise UsageError(f"--p2 mode {self.p2_mode!r}: must be one of {', '.join(P2_MODES)}")
+        check_scope(self.p3_scope)
         if self.p3 and self.p3_draws < 1:
             raise UsageError(f"--p3-draws {self.p3_draws}: must be at least 1")
         if not self.ks or min(self.ks) < 1:
@@ -252,6 +257,22 @@ class _Evaluator:
         self.clean = load_data(ws, self.inputs, split, self.max_steps)
         self.noisy = {s: load_data(ws, self.inputs, split, self.max_steps, s) for s in grid.p1}
         self.attack = attack_config(run.saved, grid.pgd_eps, grid.ks[0]) if grid.pgd else None
+        self.clip = None
+        if grid.p3 and grid.p3_scope == P3_MODEL:
+            device = str(self.model.g.text.device)
+            self.clip = _p3_clip(ws, self.inputs, device)
+
+    def _p3(self, condition: Condition) -> tuple[torch.nn.Module, SplitData]:
+        """The noisy model and the split it sees: with scope `model` CLIP is perturbed too, so
+        the frames and the concept statements are re-encoded with the noisy CLIP."""
+        seed = draw_seed(self.grid.seed, condition.level, condition.draw)
+        model = with_parameter_noise(self.model, condition.level, self.grid.seed, condition.draw)
+        if self.clip is None:
+            return model, self.clean
+        args = (self.ws, self.inputs, self.clip)
+        images = noisy_images(*args, self.split, condition.level, seed)
+        model.g.set_concepts(noisy_text(*args, condition.level, seed).to(model.g.text.device))
+        return model, replace(self.clean, images=images)
 
     def _retrained(self, ws: Workspace, run: _Run) -> dict[float, torch.nn.Module]:
         """A fresh DCG per perturbed set, same data, config and seed (`--p2 retrain`)."""
@@ -305,9 +326,7 @@ class _Evaluator:
             model = self.p2_models[condition.level]
             concept_set = self.p2_sets[condition.level]
         elif condition.perturbation == res.P3:
-            model = with_parameter_noise(
-                self.model, condition.level, self.grid.seed, condition.draw
-            )
+            model, data = self._p3(condition)
         elif condition.perturbation == res.PGD:
             images = adversarial_images(
                 self.model, self.clean, self.attack, seed=self.grid.seed, batch_size=self.batch_size
@@ -317,6 +336,17 @@ class _Evaluator:
         predictions = self._predict(model, data)
         teacher_concepts = _concepts(teacher, teacher_images) if teacher is not None else None
         return _Scored(condition, predictions, concept_set, teacher_concepts)
+
+
+def _p3_clip(ws: Workspace, inputs, device: str):
+    """The run's CLIP for P3's re-encoding; one that cannot be loaded names --p3-scope head."""
+    try:
+        return load_view_clip(inputs, ws, device, train_tower=False)
+    except PipelineError as error:
+        raise InputDataError(
+            f"P3 perturbs CLIP {inputs.clip} too and re-encodes the frames with it, but it "
+            f"cannot be loaded ({error}); make it available or pass --p3-scope head"
+        ) from error
 
 
 def _concept_row(base: dict, metric: str, k: int, value: float, n: int) -> dict:

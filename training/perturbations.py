@@ -5,7 +5,8 @@
   run's concept set, found by its `parent` and `rate` in the concept registry.
 - P3 adds N(0, sigma^2) to every trained parameter (buffers such as the concept text
   embeddings, CLIP's logit scale and the signal statistics are not trained and stay put), one
-  seeded draw at a time.
+  seeded draw at a time, each parameter's noise seeded by its name; with scope `model` CLIP's
+  towers are perturbed too and the inputs re-encoded (training.p3).
 - PGD attacks the evaluated model in embedding space with DRIVE's own attack
   (training.drive.attack over training.pgd): it maximises Si + So, the change of the top-k
   concepts and of the outputs between x and x + delta, within an L2 ball of radius eps around
@@ -14,8 +15,6 @@
 
 from __future__ import annotations
 
-import copy
-import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import replace
@@ -33,6 +32,7 @@ from training.drive_config import DriveConfig
 from training.drive_losses import PERTURBED
 from training.drive_views import EmbeddingView
 from training.model import DCGModel
+from training.p3 import draw_seed, noisy_copy
 
 DEFAULT_P1 = (0.03, 0.08, 0.10)
 DEFAULT_P2 = (0.05, 0.10, 0.15)
@@ -82,20 +82,10 @@ def perturbed_sets(ws: Workspace, base: str, rates: Sequence[float]) -> dict[flo
     return found
 
 
-def _seed(*parts: object) -> int:
-    text = "|".join(map(str, parts))
-    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little") >> 1
-
-
 def with_parameter_noise(model: DCGModel, sigma: float, seed: int, draw: int) -> DCGModel:
-    """A copy of the model with N(0, sigma^2) added to every parameter (P3), seeded per draw."""
-    noisy = copy.deepcopy(model).eval()
-    generator = torch.Generator().manual_seed(_seed("p3", seed, f"{sigma:g}", draw))
-    with torch.no_grad():
-        for _, param in sorted(noisy.named_parameters()):
-            noise = torch.randn(param.shape, generator=generator) * sigma
-            param.add_(noise.to(param.device, param.dtype))
-    return noisy
+    """A copy of the model with N(0, sigma^2) added to every parameter (P3), seeded per draw
+    and per parameter name (training.p3)."""
+    return noisy_copy(model, sigma, draw_seed(seed, sigma, draw))
 
 
 def attack_config(saved: dict, eps: float | None, k: int) -> DriveConfig:

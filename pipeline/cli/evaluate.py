@@ -47,6 +47,11 @@ def evaluate_command(
     ),
     p3: str | None = typer.Option(None, help=f"P3 parameter sigmas, {LEVELS}: 0.01,0.02,0.03)."),
     p3_draws: int | None = typer.Option(None, help="Seeded draws per P3 sigma (default: 5)."),
+    p3_scope: str | None = typer.Option(
+        None,
+        help="P3 perturbs the whole model, CLIP's towers included, re-encoding frames and "
+        "statements (model, the paper's; default) or only the run's own parameters (head).",
+    ),
     pgd: bool = typer.Option(True, "--pgd/--no-pgd", help="Embedding-space PGD attack."),
     pgd_eps: float | None = typer.Option(
         None, help="PGD radius (default: the run's training eps, else 0.08)."
@@ -68,6 +73,7 @@ def evaluate_command(
         **_p2(p2),
         "p3": _levels(p3, "--p3"),
         "p3_draws": p3_draws,
+        "p3_scope": p3_scope,
         "pgd_eps": pgd_eps,
         "ks": tuple(parse_list(k, int, "--k")) if k is not None else None,
     }

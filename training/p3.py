@@ -1,0 +1,132 @@
+"""P3 as the paper runs it: N(0, sigma^2) on every parameter of the model, CLIP included.
+
+Each parameter's noise comes from a generator seeded by (draw seed, parameter name), the draw
+seed by (evaluation seed, sigma, draw): two models that share a parameter name (a DCG and the
+DRIVE student made from it) get the same noise there, whatever else they hold. Scope `model`
+(the default) also perturbs CLIP's image and text towers and re-encodes the split's frames
+(embed's loader ring and preprocessing) and the concept statements with the noisy CLIP; the
+result is a workspace artefact of kind `noisy_clip`, keyed by (dataset, split or concept set,
+CLIP identity, sigma, draw seed), so DCG and DRIVE runs on one CLIP share it. Scope `head`
+perturbs only the run's own parameters (encoder, heads, adapter) on the cached embeddings.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import logging
+from dataclasses import replace
+
+import numpy as np
+import torch
+from torch import nn
+
+from pipeline import embed
+from pipeline.clip_models import ClipModel
+from pipeline.errors import UsageError
+from pipeline.workspace import Workspace, artifact_id
+from training.inputs import TrainInputs, dataset_path
+
+log = logging.getLogger(__name__)
+
+KIND = "noisy_clip"
+SCHEMA_VERSION = 1
+MODEL, HEAD = "model", "head"
+P3_SCOPES = (MODEL, HEAD)
+NOISY_TEXT = "text.npy"
+
+
+def check_scope(scope: str) -> str:
+    """The scope itself, or a UsageError naming --p3-scope."""
+    if scope not in P3_SCOPES:
+        raise UsageError(f"--p3-scope must be model or head, not {scope!r}")
+    return scope
+
+
+def _seed(*parts: object) -> int:
+    text = "|".join(map(str, parts))
+    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little") >> 1
+
+
+def draw_seed(seed: int, sigma: float, draw: int) -> int:
+    """The seed of one P3 draw, from which every parameter's own seed derives."""
+    return _seed("p3", seed, f"{sigma:g}", draw)
+
+
+@torch.no_grad()
+def add_parameter_noise(module: nn.Module, sigma: float, seed: int) -> None:
+    """Add N(0, sigma^2) to every parameter in place, each from a generator seeded by its name."""
+    for name, param in module.named_parameters():
+        generator = torch.Generator().manual_seed(_seed(seed, name))
+        noise = torch.randn(param.shape, generator=generator) * sigma
+        param.add_(noise.to(param.device, param.dtype))
+
+
+def noisy_copy(module: nn.Module, sigma: float, seed: int) -> nn.Module:
+    """A deep copy in eval mode with parameter noise of one draw seed."""
+    noisy = copy.deepcopy(module).eval()
+    add_parameter_noise(noisy, sigma, seed)
+    return noisy
+
+
+def _noisy_clip(clip: ClipModel, sigma: float, seed: int) -> ClipModel:
+    """CLIP with both towers (every parameter) perturbed; the preprocessing is shared."""
+    return replace(clip, model=noisy_copy(clip.model, sigma, seed))
+
+
+def _params(clip: ClipModel, sigma: float, seed: int) -> dict:
+    return {"clip": clip.source.identity(), "sigma": sigma, "draw_seed": seed}
+
+
+def noisy_images(
+    ws: Workspace,
+    inputs: TrainInputs,
+    clip: ClipModel,
+    split: str,
+    sigma: float,
+    seed: int,
+    *,
+    batch_size: int = embed.DEFAULT_BATCH,
+    workers: int | None = None,
+) -> np.ndarray:
+    """The split's frames [n, d] through CLIP with one draw's parameter noise (cached)."""
+    inputs_key = {"dataset": inputs.dataset, "split": split}
+    params = _params(clip, sigma, seed)
+    artefact = artifact_id(KIND, inputs_key, params, SCHEMA_VERSION)
+    if not ws.exists(KIND, artefact):
+        noisy = _noisy_clip(clip, sigma, seed)
+        workers = embed.loader_workers(workers, clip.device)
+        with ws.publishing(
+            KIND, artefact, inputs=inputs_key, parameters=params, schema_version=SCHEMA_VERSION
+        ) as (staging, manifest):
+            embed.encode_split(
+                noisy,
+                staging,
+                dataset_path(ws, inputs),
+                split,
+                batch_size=batch_size,
+                workers=workers,
+            )
+            manifest.extra = {"content": embed.IMAGE, "split": split, **params}
+        log.info("P3 sigma %g: re-encoded %s frames with a noisy CLIP", sigma, split)
+    return np.load(ws.path(KIND, artefact) / embed.image_file(split), mmap_mode="r")
+
+
+def noisy_text(
+    ws: Workspace, inputs: TrainInputs, clip: ClipModel, sigma: float, seed: int
+) -> torch.Tensor:
+    """The run's concept statements [k, d] through CLIP with one draw's noise (cached)."""
+    inputs_key = {"concepts": inputs.concepts}
+    params = _params(clip, sigma, seed)
+    artefact = artifact_id(KIND, inputs_key, params, SCHEMA_VERSION)
+    if not ws.exists(KIND, artefact):
+        statements = embed.read_statements(ws, inputs.text_embeddings)
+        noisy = _noisy_clip(clip, sigma, seed)
+        with torch.inference_mode():
+            encoded = noisy.encode_texts(statements).cpu().numpy()
+        with ws.publishing(
+            KIND, artefact, inputs=inputs_key, parameters=params, schema_version=SCHEMA_VERSION
+        ) as (staging, manifest):
+            np.save(staging / NOISY_TEXT, encoded.astype(embed.DTYPE))
+            manifest.extra = {"content": embed.TEXT, "statements": len(statements), **params}
+    return torch.from_numpy(np.load(ws.path(KIND, artefact) / NOISY_TEXT).astype(np.float32))
