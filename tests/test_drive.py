@@ -131,12 +131,27 @@ def test_drive_run_layout_metrics_and_summary(ws: Workspace, teacher: str) -> No
     assert extra["stage"] == "drive" and extra["teacher"] == teacher
     assert set(result.summary) == {"angle", "distance"}
     assert 0 <= result.dependability["pgd"]["student"] <= 1
+    # the attack is recorded per epoch at its start point and after its last step
+    assert [row["epoch"] for row in extra["attack_objective"]] == [1, 2]
+    for row, epoch in zip(extra["attack_objective"], metrics, strict=True):
+        assert row["start"] == epoch["train_pgd_start"] and row["end"] >= 0
+    assert saved["drive"]["concept_scale"] == "cos" and saved["bottleneck_scale"] == "logit"
+    assert saved["drive"]["pgd_step"] == "l2"  # the demo preset's embedding-space step
     loaded = load_trained(ws, result.run_id)  # evaluation's loader reads a DRIVE run
     assert loaded.model.spec.adapter_hidden == 8
     assert any(k.startswith("g.adapter.") for k in loaded.model.state_dict())
     again = drive(ws, teacher)
     assert again.cache_hit and again.run_id == result.run_id
     assert any("DRIVE MAE" in line for line in again.lines())
+    assert any(line.startswith("attack objective (training, epoch 2)") for line in again.lines())
+
+
+def test_the_paper_preset_attacks_the_pixels_with_the_paper_step() -> None:
+    paper = drive_config("paper")
+    assert (paper.pgd_space, paper.pgd.form, paper.pgd.ball) == ("pixel", "paper", "linf")
+    assert paper.concept_scale == "cos"
+    with pytest.raises(UsageError, match="--pgd-step paper with --pgd-norm l2"):
+        drive_config("paper", pgd_norm="l2")
 
 
 def test_student_starts_as_the_teacher(ws: Workspace, teacher: str) -> None:

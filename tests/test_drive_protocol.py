@@ -5,7 +5,6 @@ from __future__ import annotations
 import torch
 
 from tests.test_model import D, random_signals, tiny_model
-from training import drive
 from training.data import Batch
 from training.drive import DriveLoss
 from training.drive_config import drive_config
@@ -19,13 +18,13 @@ def tiny_batch(steps: int = 6) -> Batch:
     return Batch(torch.randn(2, steps, D), signals, signals.clone(), valid, [0, 1])
 
 
-def test_so_is_zero_at_eps_zero_with_dropout_on(monkeypatch) -> None:
+def test_so_is_zero_at_eps_zero_with_dropout_on() -> None:
     """The clean and the perturbed pass share one dropout mask, so So only sees the attack."""
     student = tiny_model(dropout=0.3, head_dropout=0.5).train()
     teacher = tiny_model(dropout=0.3, head_dropout=0.5).frozen_copy()
     batch = tiny_batch()
-    monkeypatch.setattr(drive, "attack", lambda model, view, x, *args: torch.zeros_like(x))
-    config = drive_config("demo", losses="si,so", k1=3, k2=3)
+    # a zero start and no step: the attack's delta is exactly 0
+    config = drive_config("demo", losses="si,so", k1=3, k2=3, pgd_init="zero", pgd_steps=0)
     terms = DriveLoss(teacher, config, EmbeddingView())(student, batch)
     assert float(terms["so"].detach()) == 0.0 and float(terms["si"].detach()) == 0.0
     # the check has teeth: two passes with their own masks differ

@@ -35,7 +35,7 @@ def objective_of(model, images, signals, valid):
     return objective
 
 
-def attacked(steps: int, **settings) -> tuple[torch.Tensor, float, torch.Tensor]:
+def attacked(steps: int, trace=None, **settings) -> tuple[torch.Tensor, float, torch.Tensor]:
     model = tiny_model()
     images = torch.nn.functional.normalize(torch.randn(B, T, D), dim=-1)
     signals = random_signals(B, T)
@@ -44,7 +44,9 @@ def attacked(steps: int, **settings) -> tuple[torch.Tensor, float, torch.Tensor]
     objective = objective_of(model, images, signals, valid)
     config = PGDConfig(steps=steps, **settings).validate()
     generator = torch.Generator().manual_seed(3)
-    delta = pgd(objective, (B, T, D), config, event_dims=1, generator=generator, keep=valid)
+    delta = pgd(
+        objective, (B, T, D), config, event_dims=1, generator=generator, keep=valid, trace=trace
+    )
     with torch.no_grad():
         return delta, float(objective(delta)), valid
 
@@ -60,6 +62,38 @@ def test_pgd_steps_increase_the_objective_and_stay_in_the_ball(norm: str) -> Non
     assert norms.max() <= eps * (1 + 1e-5)
     assert (norms[valid] > eps * 0.99).any()  # the projection was needed: some frames hit it
     assert (delta[~valid] == 0).all()  # padding is never perturbed
+
+
+@pytest.mark.parametrize("norm", ["l2", "linf"])
+def test_paper_step_raises_the_objective_with_one_shared_perturbation_in_the_ball(
+    norm: str,
+) -> None:
+    """eps_p = proj(eps_{p-1} + alpha * raw batch-mean gradient): one delta for every frame."""
+    eps = 0.08
+    trace: dict[str, float] = {}
+    settings = dict(eps=eps, alpha=1e-3, norm=norm, step="paper")
+    delta, five, valid = attacked(5, trace=trace, **settings)
+    _, start, _ = attacked(0, **settings)
+    assert trace["start"] == pytest.approx(start) and trace["end"] == pytest.approx(five)
+    assert start < five
+    shared = delta[valid]
+    assert torch.equal(shared, shared[:1].expand_as(shared))  # every frame: the same delta
+    assert float(frame_norms(shared[:1], 1, norm).max()) <= eps * (1 + 1e-5)
+    assert (delta[~valid] == 0).all()
+
+
+def test_paper_step_moves_by_the_raw_gradient_not_its_direction() -> None:
+    """Halving alpha halves the first move (a normalised or sign step would not scale so)."""
+    moves = []
+    for alpha in (1e-4, 5e-5):
+        start, _, _ = attacked(0, eps=1.0, norm="l2", step="paper")
+        after, _, _ = attacked(1, eps=1.0, alpha=alpha, norm="l2", step="paper")
+        moves.append(float((after - start).norm()))
+    assert moves[0] == pytest.approx(2 * moves[1], rel=1e-3) and moves[0] > 0
+
+
+def test_default_step_follows_the_ball() -> None:
+    assert PGDConfig(norm="l2").form == "l2" and PGDConfig(space="pixel").form == "sign"
 
 
 def test_zero_start_stays_at_zero_for_si_so() -> None:
@@ -99,6 +133,10 @@ def test_project_is_the_nearest_point_of_the_ball() -> None:
         ({"space": "latent"}, "--pgd-space"),
         ({"norm": "l1"}, "--pgd-norm"),
         ({"init": "far"}, "--pgd-init"),
+        ({"step": "adam"}, "--pgd-step must be paper, sign or l2, not 'adam'"),
+        ({"step": "sign", "norm": "l2"}, "--pgd-step sign is the L-inf step"),
+        ({"step": "l2", "space": "pixel"}, "--pgd-step l2 is the L2 step"),
+        ({"step": "paper", "space": "pixel", "norm": "l2"}, "makes no sense"),
     ],
 )
 def test_bad_attack_settings_are_usage_errors(settings: dict, message: str) -> None:

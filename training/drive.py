@@ -118,8 +118,10 @@ def attack(
     terms: tuple[str, ...],
     config: DriveConfig,
     generator: torch.Generator | None = None,
+    trace: dict[str, float] | None = None,
 ) -> Tensor:
-    """PGD on the student (in eval mode) maximising the sum of the perturbation terms."""
+    """PGD on the student (in eval mode) maximising the sum of the perturbation terms (trace:
+    the objective at the start point and after the last step)."""
     was_training = model.training
     model.eval()
     divisor = concept_divisor(model, config)
@@ -142,6 +144,7 @@ def attack(
         keep=batch.valid,
         base=x if view.bounded else None,
         device=x.device,
+        trace=trace,
     )
     model.train(was_training)
     return delta
@@ -173,7 +176,9 @@ class DriveLoss:
                 teacher = self.teacher(batch.images, batch.signals, batch.valid)
         chosen = tuple(t for t in PERTURBED if t in active)
         if chosen:
-            delta = attack(model, self.view, x, batch, chosen, self.config)
+            trace: dict[str, float] = {}
+            delta = attack(model, self.view, x, batch, chosen, self.config, trace=trace)
+            terms.update({f"pgd_{k}": torch.tensor(v) for k, v in trace.items()})
             with mask.replay():  # the clean pass's dropout masks: So is 0 at eps = 0
                 moved = self.view.embed(x + delta, batch.valid)
                 perturbed = model(moved, batch.signals, batch.valid)
@@ -295,6 +300,7 @@ class DriveResult:
     resumed_from: int
     summary: dict[str, dict[str, float]]
     dependability: dict
+    attack: list[dict]
 
     def lines(self) -> list[str]:
         """The run summary as printable lines (the CLI prints them)."""
@@ -323,6 +329,12 @@ class DriveResult:
         for sigma, row in dep["noise"].items():
             out.append(f"  P1 noise sigma {sigma:<14}{row['student']:>9.3f} {row['teacher']:>6.3f}")
         out.append(f"teacher-student top-{dep['k1']} overlap (clean): {dep['topk_teacher']:.3f}")
+        if self.attack:
+            last = self.attack[-1]
+            out.append(
+                f"attack objective (training, epoch {last['epoch']}): "
+                f"{last['start']:.4g} at the start point, {last['end']:.4g} after the last step"
+            )
         return out
 
 
@@ -386,6 +398,7 @@ def _finished(ws: Workspace, run_id: str) -> DriveResult:
         resumed_from=extra["epochs"],
         summary=extra["summary"],
         dependability=extra["dependability"],
+        attack=extra.get("attack_objective", []),
     )
 
 
@@ -506,6 +519,7 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
             "epochs": outcome.epochs_done,
             "summary": summary,
             "dependability": dependability,
+            "attack_objective": attack_objective(outcome.history),
             "clip": inputs.clip,
             "clip_untrained": inputs.clip_untrained,
         }
@@ -521,7 +535,18 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
         resumed_from=outcome.resumed_from,
         summary=summary,
         dependability=dependability,
+        attack=manifest.extra["attack_objective"],
     )
+
+
+def attack_objective(history: list[dict]) -> list[dict]:
+    """Per epoch, the training attack's objective at its start point and after its last step
+    (means over the batches), so a user sees whether the attack does anything."""
+    return [
+        {"epoch": row["epoch"], "start": row["train_pgd_start"], "end": row["train_pgd_end"]}
+        for row in history
+        if "train_pgd_start" in row
+    ]
 
 
 def _fit_fields(config: DriveConfig) -> dict:

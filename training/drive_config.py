@@ -46,6 +46,7 @@ class DriveConfig:
     pgd_space: str = "embedding"
     pgd_norm: str | None = None
     pgd_init: str = "random"
+    pgd_step: str | None = None
     lr: float = 1e-5
     weight_decay: float = 1e-5
     batch_size: int = 4
@@ -63,6 +64,7 @@ class DriveConfig:
             self.pgd_space,
             self.pgd_norm,
             self.pgd_init,
+            self.pgd_step,
         )
 
     def weight(self, term: str) -> float:
@@ -80,6 +82,7 @@ class DriveConfig:
             params.pop(name)
         params["losses"] = list(self.losses)
         params["pgd_norm"] = self.pgd.ball
+        params["pgd_step"] = self.pgd.form
         return params
 
     def validate(self, concepts: int | None = None) -> DriveConfig:
@@ -116,7 +119,9 @@ class DriveConfig:
 
 
 PRESETS: dict[str, DriveConfig] = {
-    "paper": DriveConfig(),
+    # The paper perturbs the images, with its own step (one raw-gradient perturbation per batch).
+    "paper": DriveConfig(pgd_space="pixel", pgd_step="paper"),
+    # Embedding space (no CLIP in the loop: fast on CPU) with per-frame normalised L2 steps.
     "demo": DriveConfig(epochs=3, lr=3e-4, adapter_hidden=64),
 }
 

@@ -1,9 +1,18 @@
-"""Projected gradient ascent on a per-frame perturbation inside an eps-ball.
+"""Projected gradient ascent on a perturbation inside an eps-ball, in one of three step forms.
 
 A perturbation has shape [B, T, *event] (event: the embedding width, or 3 x H x W pixels);
 each frame's slice is one point of the ball, L2 (radius eps over the slice) or L-infinity
-(eps per coordinate). A step moves along the normalised gradient (L2) or its sign (L-inf), by
-alpha, then projects back onto the ball, and with pixel bounds also back into [0, 1].
+(eps per coordinate). Step forms (`--pgd-step`):
+
+- `paper`: the paper's eps_p = proj(eps_{p-1} + alpha * mean over the batch of the raw
+  gradient): ONE perturbation [*event] shared by every frame of the batch, moved by the raw
+  (unnormalised) gradient of the objective, which is a mean over the frames.
+- `sign` (Madry's L-inf step): each frame's own perturbation moves by alpha * sign(gradient).
+- `l2`: each frame's own perturbation moves by alpha along its L2-normalised gradient.
+
+Without --pgd-step the ball picks the form (l2: `l2`, linf: `sign`). After each step the
+perturbation is projected back onto the ball, and with pixel bounds also back into [0, 1].
+`trace` receives the objective at the start point and after the last step.
 
 Start: `random` (uniform in the ball; the default) or `zero`. The DRIVE objectives Si and So
 are 0 with zero gradient at eps = 0, so a zero start never moves: it exists for objectives
@@ -24,7 +33,10 @@ from pipeline.errors import UsageError
 SPACES = ("embedding", "pixel")
 NORMS = ("l2", "linf")
 INITS = ("random", "zero")
+PAPER, SIGN, L2 = "paper", "sign", "l2"
+STEPS = (PAPER, SIGN, L2)
 DEFAULT_NORM = {"embedding": "l2", "pixel": "linf"}
+DEFAULT_STEP = {"l2": L2, "linf": SIGN}
 GRAD_EPS = 1e-12
 
 
@@ -38,11 +50,17 @@ class PGDConfig:
     space: str = "embedding"
     norm: str | None = None
     init: str = "random"
+    step: str | None = None
 
     @property
     def ball(self) -> str:
         """The norm in use: --pgd-norm, else the space's default (embedding l2, pixel linf)."""
         return self.norm or DEFAULT_NORM[self.space]
+
+    @property
+    def form(self) -> str:
+        """The step form in use: --pgd-step, else the ball's (l2: l2, linf: sign)."""
+        return self.step or DEFAULT_STEP[self.ball]
 
     def validate(self) -> PGDConfig:
         """Raise a UsageError naming the option when the attack is ill-posed; return self."""
@@ -52,6 +70,7 @@ class PGDConfig:
             raise UsageError(f"--pgd-norm must be l2 or linf, not {self.norm!r}")
         if self.init not in INITS:
             raise UsageError(f"--pgd-init must be random or zero, not {self.init!r}")
+        self._check_step()
         if not (self.eps > 0 and math.isfinite(self.eps)):
             raise UsageError(f"--pgd-eps must be > 0, not {self.eps}")
         if not self.alpha > 0:
@@ -64,6 +83,23 @@ class PGDConfig:
         if self.steps < 0:
             raise UsageError(f"--pgd-steps must be >= 0, not {self.steps}")
         return self
+
+    def _check_step(self) -> None:
+        """Refuse a step form that does not fit the ball."""
+        if self.step is not None and self.step not in STEPS:
+            raise UsageError(f"--pgd-step must be paper, sign or l2, not {self.step!r}")
+        if self.norm is not None and self.norm not in NORMS:
+            return  # validate names the bad norm
+        if self.form == SIGN and self.ball != "linf":
+            raise UsageError("--pgd-step sign is the L-inf step; use it with --pgd-norm linf")
+        if self.form == L2 and self.ball != "l2":
+            raise UsageError("--pgd-step l2 is the L2 step; use it with --pgd-norm l2")
+        if self.form == PAPER and self.space == "pixel" and self.ball == "l2":
+            raise UsageError(
+                "--pgd-step paper with --pgd-norm l2 in pixel space makes no sense: one shared "
+                "perturbation of L2 radius eps over a whole frame is ~eps/400 per pixel; use "
+                "--pgd-norm linf"
+            )
 
 
 def frame_norms(delta: Tensor, event_dims: int, norm: str) -> Tensor:
@@ -115,29 +151,46 @@ def pgd(
     keep: Tensor | None = None,
     base: Tensor | None = None,
     device: torch.device | str = "cpu",
+    trace: dict[str, float] | None = None,
 ) -> Tensor:
     """A perturbation of `shape` that increases objective(delta) (a scalar), detached.
 
     keep [B, T]: frames that may be perturbed (padding stays 0). base: the clean pixels, so
-    base + delta stays in [0, 1].
+    base + delta stays in [0, 1]. trace: filled with the objective at the start and the end.
     """
-    norm = config.ball
+    norm, shared = config.ball, config.form == PAPER
+    point = (*([1] * (len(shape) - event_dims)), *shape[-event_dims:]) if shared else shape
     if config.init == "random":
-        delta = random_start(shape, config.eps, norm, event_dims, generator).to(device)
+        delta = random_start(point, config.eps, norm, event_dims, generator).to(device)
     else:
-        delta = torch.zeros(shape, device=device)
+        delta = torch.zeros(point, device=device)
     mask = None if keep is None else keep.view(*keep.shape, *([1] * event_dims)).to(delta.dtype)
 
-    def constrain(d: Tensor) -> Tensor:
-        d = project(d, config.eps, norm, event_dims)
+    def frames(d: Tensor) -> Tensor:
+        """The per-frame perturbation: broadcast when shared, inside [0, 1], padding at 0."""
+        d = d.expand(shape) if shared else d
         if base is not None:
             d = (base + d).clamp(0.0, 1.0) - base
         return d if mask is None else d * mask
 
+    def constrain(d: Tensor) -> Tensor:
+        """Onto the ball; a per-frame perturbation also into [0, 1] with padding at 0."""
+        d = project(d, config.eps, norm, event_dims)
+        return d if shared else frames(d)
+
     delta = constrain(delta)
-    for _ in range(config.steps):
+    for number in range(config.steps):
         delta.requires_grad_(True)
-        (grad,) = torch.autograd.grad(objective(delta), delta)
+        value = objective(frames(delta))
+        if trace is not None and number == 0:
+            trace["start"] = float(value.detach())
+        (grad,) = torch.autograd.grad(value, delta)
         with torch.no_grad():
-            delta = constrain(delta + config.alpha * ascent_direction(grad, norm, event_dims))
-    return delta.detach()
+            step = grad if shared else ascent_direction(grad, norm, event_dims)
+            delta = constrain(delta + config.alpha * step)
+    delta = frames(delta.detach())
+    if trace is not None:
+        with torch.no_grad():
+            trace["end"] = float(objective(delta))
+        trace.setdefault("start", trace["end"])
+    return delta

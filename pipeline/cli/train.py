@@ -84,6 +84,9 @@ def train_command(
     lambda_co: float | None = typer.Option(None, help="DRIVE: weight of Co [1e-2]."),
     lambda_so: float | None = typer.Option(None, help="DRIVE: weight of So [1e-2]."),
     divergence: str | None = typer.Option(None, help="DRIVE: Co/So divergence, l1 | mse."),
+    concept_scale: str | None = typer.Option(
+        None, help="DRIVE: Ci/Si on the paper's cos (cos) or DCG's 100 x cos (logit) [cos]."
+    ),
     adapter_hidden: int | None = typer.Option(None, help="DRIVE: adapter width (0: none)."),
     finetune_clip: bool | None = typer.Option(
         None, "--finetune-clip/--no-finetune-clip", help="DRIVE: also train CLIP's image tower."
@@ -91,9 +94,12 @@ def train_command(
     pgd_steps: int | None = typer.Option(None, help="DRIVE: PGD steps [5]."),
     pgd_alpha: float | None = typer.Option(None, help="DRIVE: PGD step size [0.001]."),
     pgd_eps: float | None = typer.Option(None, help="DRIVE: PGD ball radius [0.08]."),
-    pgd_space: str | None = typer.Option(None, help="DRIVE: embedding | pixel."),
+    pgd_space: str | None = typer.Option(None, help="DRIVE: pixel (paper) | embedding (demo)."),
     pgd_norm: str | None = typer.Option(None, help="DRIVE: l2 | linf (default by space)."),
     pgd_init: str | None = typer.Option(None, help="DRIVE: PGD start, random | zero."),
+    pgd_step: str | None = typer.Option(
+        None, help="DRIVE: paper (one raw-gradient step per batch) | sign | l2 [by preset]."
+    ),
     name: str | None = typer.Option(None, help="Alias for the run (all: DRIVE's gets -drive)."),
 ) -> None:
     """Train DCG on cached CLIP features and DRIVE from it; prints the run ids.
@@ -132,6 +138,7 @@ def train_command(
             lambda_co=lambda_co,
             lambda_so=lambda_so,
             divergence=divergence,
+            concept_scale=concept_scale,
             adapter_hidden=adapter_hidden,
             finetune_clip=finetune_clip,
             pgd_steps=pgd_steps,
@@ -140,6 +147,7 @@ def train_command(
             pgd_space=pgd_space,
             pgd_norm=pgd_norm,
             pgd_init=pgd_init,
+            pgd_step=pgd_step,
             **shared,
         )
     if stage == "drive":
