@@ -6,7 +6,9 @@ the results tables, which are the record):
     report.md          everything below in one document
     table1.md          DCG vs DRIVE: a-MAE, d-MAE, (a,d)-MAE and V_k, clean and per P1/P2/P3/PGD
                        level (P3: mean ± spread over its draws)
-    table2.md          the ablation rows A, A+Ci+Si, A+Co+So, all at P1 sigma 0.08
+    table2.md          the ablation rows at P1 sigma 0.08: A (L_init only: the DCG baseline, as
+                       in the paper), a labelled control (DRIVE's extra epochs without its
+                       losses), A+Ci+Si, A+Co+So, all
     plots/<metric>.png each metric against perturbation level, one line per model
     report.json        the runs, split, k and clip_untrained the report was made from
 
@@ -15,6 +17,9 @@ from a multitask run (as "a / d"); a column that no selected run fills is left o
 overlap between clean and perturbed top-k concepts, taken from the multitask run when there is
 one; in the clean column it is the overlap with the teacher (DCG) on the same frame, for runs
 that have one. Every file says so when the CLIP model had no pretrained weights (clip_untrained).
+A "Protocol" section names, per run, the telemetry input, the concept scale of Ci/Si, the
+training and evaluation attacks (space, step form, norm, eps), P3's scope and the training
+attack's objective at its start point and after its last step (first and last epoch).
 """
 
 from __future__ import annotations
@@ -40,7 +45,9 @@ PLOTS_DIR = "plots"
 FILES = {"report": "report.md", "table1": "table1.md", "table2": "table2.md", "meta": "report.json"}
 TABLE2_LEVEL = 0.08
 DEFAULT_K = 10
-ABLATIONS = {"": "A", "ci,si": "A+Ci+Si", "co,so": "A+Co+So", "ci,si,co,so": "all"}
+ABLATIONS = {"": "control", "ci,si": "A+Ci+Si", "co,so": "A+Co+So", "ci,si,co,so": "all"}
+ROW_A = "A (L_init only = DCG)"
+CONTROL_ROW = "control: DRIVE's epochs, no losses"
 STAGE_LABELS = {"dcg": "DCG", "drive": "DRIVE"}
 TASKS = ("angle", "distance", "multitask")
 PLOTTED = (res.P1, res.P2, res.P3)
@@ -142,7 +149,7 @@ def _select(runs: list[dict], refs: Sequence[str] | None) -> list[dict]:
 
 
 def ablation_label(losses: str | None) -> str:
-    """A DRIVE loss subset as the paper's Table 2 names it (A = adversarial training alone)."""
+    """A DRIVE loss subset as Table 2 names it (no losses: the continued-training control)."""
     if losses is None:
         return ""
     return ABLATIONS.get(losses, "A+" + "+".join(p.capitalize() for p in losses.split(",")))
@@ -232,8 +239,10 @@ def table1(data: _Results, k: int) -> str:
 
 
 def table2(data: _Results, k: int) -> str:
-    """The ablation rows at P1 sigma 0.08."""
-    models = {label: _stage_model(data.runs, "drive", key) for key, label in ABLATIONS.items()}
+    """The ablation rows at P1 sigma 0.08; row A is the paper's (L_init only: the DCG itself)."""
+    models = {ROW_A: _stage_model(data.runs, "dcg")}
+    for key, label in ABLATIONS.items():
+        models[CONTROL_ROW if key == "" else label] = _stage_model(data.runs, "drive", key)
     return _table(data, models, [(res.P1, TABLE2_LEVEL)], k)
 
 
@@ -297,6 +306,57 @@ def _top_concepts(data: _Results, frames: int) -> str:
     return "\n\n".join(sections)
 
 
+def _protocol(run: dict) -> dict:
+    return json.loads(run.get("protocol") or "{}")
+
+
+def _attack_text(attack: dict | None) -> str:
+    if not attack:
+        return "none"
+    return f"{attack['space']} space, {attack['step']} step, {attack['norm']} eps {attack['eps']:g}"
+
+
+def _objective_text(rows: list[dict]) -> str:
+    """The training attack's objective, first and last epoch: did the attack do anything?"""
+    if not rows:
+        return "not recorded"
+    shown = [rows[0]] if len(rows) == 1 else [rows[0], rows[-1]]
+    return ", ".join(f"epoch {r['epoch']} {r['start']:.4g} → {r['end']:.4g}" for r in shown)
+
+
+def protocol_lines(runs: list[dict]) -> list[str]:
+    """Per run, every protocol choice its figures depend on, as Markdown bullets."""
+    lines = []
+    for run in runs:
+        found = _protocol(run)
+        if not found:
+            lines.append(f"- {run_label(run)}: protocol not recorded (evaluated before v2)")
+            continue
+        parts = [
+            f"telemetry {found.get('telemetry')}",
+            f"P3 scope {found.get('p3_scope') or 'not evaluated'}",
+            f"evaluation PGD: {_attack_text(found.get('eval_pgd'))}",
+        ]
+        if "train_pgd" in found:
+            parts += [
+                f"Ci/Si on {found['concept_scale']} (bottleneck {found['bottleneck_scale']})",
+                f"training PGD: {_attack_text(found['train_pgd'])}",
+                f"attack objective (start → last step): "
+                f"{_objective_text(found.get('attack_objective', []))}",
+            ]
+        lines.append(f"- {run_label(run)}: " + "; ".join(parts))
+    return lines
+
+
+def pgd_note(runs: list[dict]) -> str:
+    """The line under Table 1 that says which space and step its PGD columns come from."""
+    attacks = {_attack_text(_protocol(r).get("eval_pgd")) for r in runs if _protocol(r)}
+    attacks.discard("none")
+    if not attacks:
+        return "PGD: not evaluated."
+    return f"PGD columns: {'; '.join(sorted(attacks))} (the evaluation attack)."
+
+
 def _replace_dir(staging: Path, final: Path) -> None:
     """Swap a freshly built folder into place (the old one is removed after the rename)."""
     old = final.with_name(f".{final.name}.old{os.getpid()}")
@@ -340,7 +400,7 @@ def build_report(
             plots.append(path.name)
     heading = [f"# Evaluation report ({split} split)", "", *note]
     tables = {
-        FILES["table1"]: [*note, "## Table 1: DCG vs DRIVE", "", first],
+        FILES["table1"]: [*note, "## Table 1: DCG vs DRIVE", "", first, "", pgd_note(data.runs)],
         FILES["table2"]: [*note, f"## Table 2: ablation at P1 σ={TABLE2_LEVEL:g}", "", second],
     }
     body = [
@@ -352,6 +412,10 @@ def build_report(
         *tables[FILES["table1"]][len(note) :],
         "",
         *tables[FILES["table2"]][len(note) :],
+        "",
+        "## Protocol",
+        "",
+        *protocol_lines(data.runs),
         "",
         "## Plots",
         "",

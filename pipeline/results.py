@@ -80,6 +80,7 @@ RUNS_SCHEMA = pa.schema(
         pa.field("seed", pa.int64()),
         pa.field("preset", pa.string()),
         pa.field("hyperparameters", pa.string()),
+        pa.field("protocol", pa.string()),
         pa.field("best_epoch", pa.int32()),
         pa.field("epochs", pa.int32()),
         pa.field("train_seconds", pa.float64()),

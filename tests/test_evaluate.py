@@ -9,6 +9,7 @@ run fine-tuned from it. Tests copy it, so each starts without results.
 from __future__ import annotations
 
 import functools
+import json
 import shutil
 import tempfile
 from dataclasses import dataclass, replace
@@ -220,6 +221,10 @@ def test_drive_run_gets_teacher_overlap_and_parameter_noise_moves_its_concepts(e
     run = pq.read_table(res.table_path(etoy.ws, "runs")).to_pylist()[0]
     assert run["stage"] == "drive" and run["parent_run"] == etoy.dcg
     assert run["losses"] == "ci,si,co,so" and run["clip_untrained"] is True
+    protocol = json.loads(run["protocol"])
+    assert protocol["p3_scope"] == "head" and protocol["telemetry"] == "previous"
+    assert protocol["eval_pgd"]["space"] == "embedding" and protocol["concept_scale"] == "cos"
+    assert protocol["train_pgd"]["step"] == "l2" and protocol["attack_objective"]
 
 
 def test_bare_evaluate_takes_latest_dcg_and_drive(etoy):

@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 from pipeline import results as res
 from pipeline.cli import app
 from pipeline.errors import NotFoundError
-from pipeline.report import ablation_label, build_report
+from pipeline.report import CONTROL_ROW, ROW_A, ablation_label, build_report
 from pipeline.workspace import Workspace
 from tests.test_results import DCG, DRIVE, write_sample
 
@@ -33,8 +33,21 @@ def test_report_tables_plots_and_concepts(tmp_path):
     p3 = header.index("P3 σ=0.01 (a,d)-MAE")
     assert drive[0] == "DRIVE" and drive[p3] == "4.950 ± 0.636 / 7.650 ± 0.636"
     table2 = report.table2.splitlines()
-    assert [r.split("|")[1].strip() for r in table2[2:]] == ["A", "A+Ci+Si", "A+Co+So", "all"]
-    assert "3.600 / 6.300" in table2[-1] and "| A | – | – |" in table2[2]
+    labels = [r.split("|")[1].strip() for r in table2[2:]]
+    assert labels == [ROW_A, CONTROL_ROW, "A+Ci+Si", "A+Co+So", "all"]
+    assert "3.600 / 6.300" in table2[-1] and f"| {CONTROL_ROW} | – | – |" in table2[3]
+    # the paper's row A is the DCG baseline: its cells are DCG's Table 1 cells at P1 0.08
+    p1 = [i for i, name in enumerate(header) if name.startswith("P1 σ=0.08")]
+    row_a = [c.strip() for c in table2[2].strip("|").split("|")][1:]
+    assert row_a == [dcg[i] for i in p1]
+    text = (report.path / "report.md").read_text()
+    assert "training PGD: pixel space, paper step, linf eps 0.08" in text
+    assert "Ci/Si on cos (bottleneck logit)" in text and "P3 scope model" in text
+    assert "epoch 1 0.5 → 0.75, epoch 2 0.25 → 0.5" in text
+    assert (
+        "PGD columns: embedding space, l2 step, l2 eps 0.08"
+        in report.path.joinpath("table1.md").read_text()
+    )
     text = (report.path / "report.md").read_text()
     assert "clip_untrained" in text.splitlines()[2]
     assert "a photo of a curve" in text and "d\\|r/0" in text
@@ -78,7 +91,7 @@ def test_report_of_a_split_without_metrics(tmp_path):
 
 
 def test_ablation_labels():
-    assert ablation_label("") == "A"
+    assert ablation_label("") == "control"
     assert ablation_label("ci,si") == "A+Ci+Si"
     assert ablation_label("ci,si,co,so") == "all"
     assert ablation_label("so") == "A+So"

@@ -6,6 +6,8 @@ query and report tests share.
 
 from __future__ import annotations
 
+import json
+
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -60,6 +62,23 @@ def metric_rows(run_id: str, *, split: str = "test", scale: float = 1.0) -> list
     return rows
 
 
+PROTOCOL = {
+    "dcg": {"telemetry": "previous", "p3_scope": "model", "eval_pgd": None},
+    "drive": {
+        "telemetry": "previous",
+        "p3_scope": "model",
+        "eval_pgd": {"space": "embedding", "step": "l2", "norm": "l2", "eps": 0.08},
+        "concept_scale": "cos",
+        "bottleneck_scale": "logit",
+        "train_pgd": {"space": "pixel", "step": "paper", "norm": "linf", "eps": 0.08},
+        "attack_objective": [
+            {"epoch": 1, "start": 0.5, "end": 0.75},
+            {"epoch": 2, "start": 0.25, "end": 0.5},
+        ],
+    },
+}
+
+
 def run_row(run_id: str, stage: str, *, losses: str | None = None, untrained: bool = True):
     return {
         "run_id": run_id,
@@ -72,6 +91,7 @@ def run_row(run_id: str, stage: str, *, losses: str | None = None, untrained: bo
         "parent_run": DCG if stage == "drive" else None,
         "seed": 0,
         "split": "test",
+        "protocol": json.dumps(PROTOCOL[stage]),
     }
 
 

@@ -58,6 +58,7 @@ from training.perturbations import (
     with_parameter_noise,
 )
 from training.predict import Predictions, predict
+from training.protocol import protocol_json, run_protocol
 
 log = logging.getLogger(__name__)
 
@@ -458,7 +459,8 @@ def _train_seconds(run_dir) -> float | None:
     )
 
 
-def _run_row(ws: Workspace, run: _Run, split: str, seconds: float) -> dict:
+def _run_row(ws: Workspace, evaluator: _Evaluator, seconds: float) -> dict:
+    run, split = evaluator.run, evaluator.split
     saved, inputs = run.saved, run.trained.inputs
     config = saved.get("config", {})
     extra = ws.manifest(run_layout.KIND, run.ref.id).extra
@@ -477,6 +479,14 @@ def _run_row(ws: Workspace, run: _Run, split: str, seconds: float) -> dict:
         "seed": config.get("seed"),
         "preset": saved.get("preset") or config.get("preset"),
         "hyperparameters": json.dumps(config, sort_keys=True),
+        "protocol": protocol_json(
+            run_protocol(
+                saved,
+                extra,
+                p3_scope=evaluator.grid.p3_scope if evaluator.grid.p3 else None,
+                attack=evaluator.attack,
+            )
+        ),
         "best_epoch": extra.get("best_epoch"),
         "epochs": extra.get("epochs"),
         "train_seconds": _train_seconds(run.ref.path),
@@ -533,7 +543,7 @@ def evaluate_run(
         res.replace_rows(ws, "predictions", pa.concat_tables(predictions))
         res.replace_rows(ws, "concept_topk", pa.concat_tables(topk))
         res.replace_rows(ws, "concepts", _concept_rows(ws, concept_sets))
-        res.replace_rows(ws, "runs", [_run_row(ws, loaded, split, seconds)])
+        res.replace_rows(ws, "runs", [_run_row(ws, evaluator, seconds)])
     log.info("evaluated run %s on %s: %d conditions", run_id, split, len(conditions))
     return RunEvaluation(
         run_id,

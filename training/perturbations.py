@@ -40,7 +40,9 @@ DEFAULT_P3 = (0.01, 0.02, 0.03)
 DEFAULT_P3_DRAWS = 5
 EMBEDDING = "embedding"
 # The training attack's settings an evaluation attack keeps (eps and norm: embedding space only).
-PGD_FIELDS = ("pgd_steps", "pgd_alpha", "pgd_init", "divergence")
+PGD_FIELDS = ("pgd_steps", "pgd_alpha", "pgd_init", "divergence", "concept_scale")
+# The ones kept only from an embedding-space training attack.
+EMBEDDING_FIELDS = ("pgd_eps", "pgd_norm", "pgd_step")
 # Each level lies in (0, 1] (P2's rate in (0, 1)): perturbation -> (option, 1 allowed).
 LEVEL_OPTIONS = {
     "p1": ("--p1", True),
@@ -89,13 +91,14 @@ def with_parameter_noise(model: DCGModel, sigma: float, seed: int, draw: int) ->
 
 
 def attack_config(saved: dict, eps: float | None, k: int) -> DriveConfig:
-    """The PGD a run is attacked with: its own training attack's steps, step size, start and
-    divergence (DCG: DRIVE's defaults), in embedding space, at eps (default: the run's eps
-    when it trained in embedding space, else 0.08), with Si's top-k size k."""
+    """The PGD a run is attacked with: its own training attack's steps, step size, start,
+    divergence and concept scale (DCG: DRIVE's defaults), in embedding space, at eps (default:
+    the run's eps, norm and step form when it trained in embedding space, else 0.08 with
+    per-frame L2 steps), with Si's top-k size k."""
     drive = saved.get("drive") or {}
     chosen = {name: drive[name] for name in PGD_FIELDS if name in drive}
     if drive.get("pgd_space", EMBEDDING) == EMBEDDING:
-        chosen.update({name: drive[name] for name in ("pgd_eps", "pgd_norm") if name in drive})
+        chosen.update({name: drive[name] for name in EMBEDDING_FIELDS if name in drive})
     if eps is not None:
         chosen["pgd_eps"] = eps
     return replace(DriveConfig(), **chosen, pgd_space=EMBEDDING, k1=k, k2=k).validate()
