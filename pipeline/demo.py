@@ -31,7 +31,8 @@ DEMO_NAME = "demo"
 SCENES_NAME = "demo-scenes"
 SCENE_SPLITS = (0.75, 0.05, 0.2)
 STUDY_RATES = (0.05, 0.1, 0.15)
-ABLATION = {"A": (), "A+Ci+Si": ("ci", "si"), "A+Co+So": ("co", "so")}
+# Table 2: row A is the DCG itself; "control" is DRIVE's extra epochs without its losses.
+ABLATION = {"control": (), "A+Ci+Si": ("ci", "si"), "A+Co+So": ("co", "so")}
 DEMO_QUERY = (
     "select r.stage, r.losses, m.perturbation, m.level, m.task, m.metric, m.k, "
     "round(avg(m.value), 3) as value, sum(m.n) as n "
