@@ -19,6 +19,7 @@ from pipeline.workspace import atomic_path
 from training.model import DCGModel, ModelSpec
 
 CHECKPOINT_FORMAT = 1
+CLIP_TOWER = "clip_visual"  # a DRIVE student's submodule name for a fine-tuned CLIP image tower
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
@@ -46,15 +47,23 @@ def model_payload(model: DCGModel, **fields: Any) -> dict[str, Any]:
     return {"spec": model.spec.to_dict(), "model": model.state_dict(), **fields}
 
 
+def tower_state(payload: dict[str, Any]) -> dict[str, torch.Tensor]:
+    """The fine-tuned CLIP image tower a checkpoint holds, as its own state dict (empty: none)."""
+    prefix = f"{CLIP_TOWER}."
+    return {k[len(prefix) :]: v for k, v in payload["model"].items() if k.startswith(prefix)}
+
+
 def model_from_checkpoint(
     payload: dict[str, Any], text_embeddings: torch.Tensor | None = None
 ) -> DCGModel:
     """Rebuild the model of a checkpoint in eval mode; optionally swap in another concept set.
 
+    A fine-tuned CLIP image tower (`--finetune-clip`) stays in the payload: tower_state.
+
     The other set must have as many concepts (and the same width) as the checkpoint's.
     """
     spec = ModelSpec.from_dict(payload["spec"])
-    state = payload["model"]
+    state = {k: v for k, v in payload["model"].items() if not k.startswith(f"{CLIP_TOWER}.")}
     model = DCGModel(spec, state["g.text"], float(state["g.logit_scale"]))
     model.load_state_dict(state)
     if text_embeddings is not None:

@@ -34,7 +34,7 @@ from pipeline.clip_models import resolve_device
 from pipeline.errors import NotFoundError, UsageError
 from pipeline.workspace import LATEST, Workspace, check_name
 from training import dcg, runs
-from training.checkpoints import load_checkpoint, model_from_checkpoint
+from training.checkpoints import CLIP_TOWER, load_checkpoint, model_from_checkpoint
 from training.data import Batch, SplitData, batches
 from training.drive_config import PRESETS, DriveConfig
 from training.drive_losses import (
@@ -47,17 +47,17 @@ from training.drive_losses import (
 from training.drive_views import EmbeddingView, View, image_tower, load_view_clip, pixel_view
 from training.dropout import SharedMask
 from training.inputs import TRAIN, VALIDATION, TrainInputs
-from training.loop import fit
+from training.loop import fit, validation_metrics
 from training.losses import supervised_terms
 from training.model import DCGModel
 from training.pgd import pgd
+from training.tuned_clip import reencoded
 
 STAGE = "drive"
 TOTAL = "val_drive_loss"
 VAL_SEED_OFFSET = 7919  # the validation attack's own generator: same start every epoch
 # DCG's bottleneck feeds f 100 x cos (as DCG's code does); Ci/Si use config.concept_scale.
 BOTTLENECK_SCALE = "logit"
-CLIP_TOWER = "clip_visual"  # the student's submodule name for a fine-tuned CLIP image tower
 
 
 def resolve_teacher(ws: Workspace, ref: str = LATEST) -> str:
@@ -252,20 +252,30 @@ def dependability_metrics(
 
 @dataclass
 class EpochMetrics:
-    """fit's epoch_metrics hook: validation dependability and the DRIVE total."""
+    """fit's epoch_metrics hook: validation dependability and the DRIVE total.
+
+    With --finetune-clip the validation loss and metrics (and so the model selection) are
+    recomputed on the split re-encoded by the student's own, moving image tower.
+    """
 
     teacher: DCGModel
     data: SplitData
     view: View
     config: DriveConfig
+    weights: dict[str, float]
 
     def __call__(self, model: DCGModel, row: dict) -> dict[str, float]:
         seed = self.config.seed + VAL_SEED_OFFSET
+        own: dict[str, float] = {}
+        if self.config.finetune_clip:
+            data = reencoded(self.data, self.view, self.config.batch_size)
+            own = validation_metrics(model, data, self.weights, self.teacher.g.text.device)
         found = dependability_metrics(
             model, self.teacher, self.data, self.view, self.config, seed=seed
         )
-        total = row["val_loss"] + sum(self.config.weight(t) * found[t] for t in self.config.active)
-        return {**{f"val_{k}": v for k, v in found.items()}, TOTAL: total}
+        val_loss = own.get("val_loss", row["val_loss"])
+        total = val_loss + sum(self.config.weight(t) * found[t] for t in self.config.active)
+        return {**own, **{f"val_{k}": v for k, v in found.items()}, TOTAL: total}
 
 
 @torch.no_grad()
@@ -504,7 +514,7 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
             meta=meta,
             loss_fn=DriveLoss(teacher, config, train_view),
             weights=weights,
-            epoch_metrics=EpochMetrics(teacher, val, val_view, config),
+            epoch_metrics=EpochMetrics(teacher, val, val_view, config, weights),
         )
         best = load_checkpoint(staging / runs.BEST_CHECKPOINT, device)
         student.load_state_dict(best["model"])

@@ -59,6 +59,7 @@ from training.perturbations import (
 )
 from training.predict import Predictions, predict
 from training.protocol import protocol_json, run_protocol
+from training.tuned_clip import tuned_clip, tuned_split
 
 log = logging.getLogger(__name__)
 
@@ -258,10 +259,26 @@ class _Evaluator:
         self.clean = load_data(ws, self.inputs, split, self.max_steps)
         self.noisy = {s: load_data(ws, self.inputs, split, self.max_steps, s) for s in grid.p1}
         self.attack = attack_config(run.saved, grid.pgd_eps, grid.ks[0]) if grid.pgd else None
+        device = str(self.model.g.text.device)
+        self._own_inputs(ws, run, device)
         self.clip = None
         if grid.p3 and grid.p3_scope == P3_MODEL:
-            device = str(self.model.g.text.device)
-            self.clip = _p3_clip(ws, self.inputs, device)
+            self.clip = self.tuned or _p3_clip(ws, self.inputs, device)
+
+    def _own_inputs(self, ws: Workspace, run: _Run, device: str) -> None:
+        """The embeddings the run itself reads: the cached ones, or for a --finetune-clip run
+        the split (clean and every P1 sigma) re-encoded with its own image tower."""
+        self.own_clean, self.own_noisy = self.clean, self.noisy
+        self.tuned = tuned_clip(ws, self.inputs, run.trained.checkpoint, device)
+        self.tag = None
+        if self.tuned is None:
+            return
+        self.tag = f"{run.ref.id}@{run.trained.checkpoint.get('epoch')}"
+        arrays = tuned_split(
+            ws, self.inputs, self.tuned, tag=self.tag, split=self.split, sigmas=self.grid.p1
+        )
+        self.own_clean = replace(self.clean, images=arrays[None])
+        self.own_noisy = {s: replace(self.noisy[s], images=arrays[s]) for s in self.grid.p1}
 
     def _p3(self, condition: Condition) -> tuple[torch.nn.Module, SplitData]:
         """The noisy model and the split it sees: with scope `model` CLIP is perturbed too, so
@@ -269,11 +286,11 @@ class _Evaluator:
         seed = draw_seed(self.grid.seed, condition.level, condition.draw)
         model = with_parameter_noise(self.model, condition.level, self.grid.seed, condition.draw)
         if self.clip is None:
-            return model, self.clean
+            return model, self.own_clean
         args = (self.ws, self.inputs, self.clip)
-        images = noisy_images(*args, self.split, condition.level, seed)
+        images = noisy_images(*args, self.split, condition.level, seed, tag=self.tag)
         model.g.set_concepts(noisy_text(*args, condition.level, seed).to(model.g.text.device))
-        return model, replace(self.clean, images=images)
+        return model, replace(self.own_clean, images=images)
 
     def _retrained(self, ws: Workspace, run: _Run) -> dict[float, torch.nn.Module]:
         """A fresh DCG per perturbed set, same data, config and seed (`--p2 retrain`)."""
@@ -314,11 +331,11 @@ class _Evaluator:
     def score(self, condition: Condition) -> _Scored:
         """Predictions and concepts under one condition (and the teacher's on the same input)."""
         teacher = self.run.teacher.model if self.run.teacher else None
-        model, data, concept_set = self.model, self.clean, self.inputs.concepts
+        model, data, concept_set = self.model, self.own_clean, self.inputs.concepts
         teacher_images = self.clean.images
         if condition.perturbation == res.P1:
-            data = self.noisy[condition.level]
-            teacher_images = data.images
+            data = self.own_noisy[condition.level]
+            teacher_images = self.noisy[condition.level].images
         elif condition.perturbation == res.P2:
             model = _with_concepts(self.model, self.p2_text[condition.level])
             teacher = teacher and _with_concepts(teacher, self.p2_text[condition.level])
@@ -330,10 +347,15 @@ class _Evaluator:
             model, data = self._p3(condition)
         elif condition.perturbation == res.PGD:
             images = adversarial_images(
-                self.model, self.clean, self.attack, seed=self.grid.seed, batch_size=self.batch_size
+                self.model,
+                self.own_clean,
+                self.attack,
+                seed=self.grid.seed,
+                batch_size=self.batch_size,
             )
-            data = replace(self.clean, images=images)
-            teacher_images = images
+            data = replace(self.own_clean, images=images)
+            # the teacher reads its own (cached) embeddings plus the same perturbation
+            teacher_images = self.clean.images + (images - self.own_clean.images)
         predictions = self._predict(model, data)
         teacher_concepts = _concepts(teacher, teacher_images) if teacher is not None else None
         return _Scored(condition, predictions, concept_set, teacher_concepts)

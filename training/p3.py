@@ -86,12 +86,14 @@ def noisy_images(
     sigma: float,
     seed: int,
     *,
+    tag: str | None = None,
     batch_size: int = embed.DEFAULT_BATCH,
     workers: int | None = None,
 ) -> np.ndarray:
-    """The split's frames [n, d] through CLIP with one draw's parameter noise (cached)."""
+    """The split's frames [n, d] through CLIP with one draw's parameter noise (cached; tag: a
+    --finetune-clip run whose own image tower this CLIP carries)."""
     inputs_key = {"dataset": inputs.dataset, "split": split}
-    params = _params(clip, sigma, seed)
+    params = {**_params(clip, sigma, seed), **({"tuned": tag} if tag else {})}
     artefact = artifact_id(KIND, inputs_key, params, SCHEMA_VERSION)
     if not ws.exists(KIND, artefact):
         noisy = _noisy_clip(clip, sigma, seed)

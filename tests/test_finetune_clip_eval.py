@@ -1,0 +1,59 @@
+"""A --finetune-clip DRIVE run is evaluated through its own image tower, end to end (tiny CLIP)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from pipeline import results as res
+from pipeline.embed import embed
+from pipeline.workspace import Workspace
+from tests.dataset_factory import make_dataset
+from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
+from training import runs
+from training.config import preset_config
+from training.dcg import load_data, load_trained, train_dcg
+from training.drive import train_drive
+from training.drive_config import drive_config
+from training.evaluate import EvalGrid, evaluate_run
+from training.predict import predict
+
+FRAMES = {"train": 8, "validation": 4, "test": 4}
+
+
+def _clean_predictions(ws: Workspace, run: str) -> np.ndarray:
+    table = pq.read_table(res.table_path(ws, "predictions")).to_pylist()
+    rows = [r for r in table if r["run_id"] == run and r["condition"] == "clean"]
+    rows.sort(key=lambda r: (r["task"], r["segment_id"], r["frame_index"]))
+    return np.array([r["prediction"] for r in rows], dtype=np.float64)
+
+
+def test_finetune_clip_run_evaluates_through_its_own_tower(tmp_path: Path) -> None:
+    ws = Workspace(tmp_path / "ws")
+    make_dataset(ws, frames_per_split=FRAMES, segments_per_split=2)
+    embed(ws, clip="tiny", concepts=["quick"], noise=(0.08,), workers=0, device="cpu")
+    dcg_config = preset_config("demo", d_model=16, ffn=32, heads=2, head_hidden=16, epochs=1)
+    teacher = train_dcg(ws, concepts="quick", config=dcg_config).run_id
+    tuned = dict(pgd_space="pixel", pgd_steps=1, k1=3, k2=3, epochs=2, adapter_hidden=8)
+    run = train_drive(
+        ws, from_run=teacher, config=drive_config("demo", finetune_clip=True, lr=1e-2, **tuned)
+    )
+    history = pq.read_table(run.path / runs.METRICS_FILE).to_pylist()
+    assert all(np.isfinite(r["val_loss"]) for r in history)
+
+    grid = EvalGrid(p1=(0.08,), p2=(), p3=(0.02,), p3_draws=1, ks=(3,))
+    for ref in (teacher, run.run_id):
+        evaluate_run(ws, ref, grid=grid)
+    rows = pq.read_table(res.table_path(ws, "metrics")).to_pylist()
+    mine = {(r["perturbation"], r["metric"]) for r in rows if r["run_id"] == run.run_id}
+    assert {("clean", "mae"), ("p1", "mae"), ("p3", "overlap"), ("pgd", "overlap")} <= mine
+    ours, theirs = _clean_predictions(ws, run.run_id), _clean_predictions(ws, teacher)
+    assert ours.shape == theirs.shape and not np.allclose(ours, theirs)
+    # the clean figures come from the tuned tower, not from the cached (untuned) embeddings
+    student = load_trained(ws, run.run_id)
+    cached = load_data(ws, student.inputs, "test", 240)
+    on_cache = predict(student.model, cached, concepts=False).values
+    on_cache = np.concatenate([on_cache[t] for t in sorted(on_cache)]).astype(np.float64)
+    assert not np.allclose(np.sort(ours), np.sort(on_cache))
