@@ -52,6 +52,8 @@ STAGE_LABELS = {"dcg": "DCG", "drive": "DRIVE"}
 TASKS = ("angle", "distance", "multitask")
 PLOTTED = (res.P1, res.P2, res.P3)
 LEVEL_NAMES = {res.P1: "σ", res.P2: "rate", res.P2_RETRAIN: "rate", res.P3: "σ", res.PGD: "ε"}
+# P2 swap scores the same model with the perturbed set (transfer); retrain is the paper's P2.
+P2_NAMES = {res.P2: "P2 transfer", res.P2_RETRAIN: "P2 retrain"}
 DASH = "–"
 UNTRAINED_NOTE = (
     "**clip_untrained**: the CLIP model had no pretrained weights, so concept scores and "
@@ -174,7 +176,8 @@ def _format(figure: _Figure | None) -> str:
 def _level_name(perturbation: str, level: float) -> str:
     if perturbation == res.CLEAN:
         return "clean"
-    return f"{perturbation.upper()} {LEVEL_NAMES[perturbation]}={level:g}"
+    name = P2_NAMES.get(perturbation, perturbation.upper())
+    return f"{name} {LEVEL_NAMES[perturbation]}={level:g}"
 
 
 def _model(runs: list[dict]) -> dict[str, str]:

@@ -28,6 +28,7 @@ from pipeline.cli import app
 from pipeline.errors import NotFoundError, UsageError
 from pipeline.workspace import Workspace, artifact_id
 from tests.test_train_data import _identity, _model_extra, toy_workspace
+from training import runs as run_layout
 from training.config import preset_config
 from training.dcg import load_data, load_trained, train_dcg
 from training.drive import train_drive
@@ -367,9 +368,28 @@ def test_p2_retrain_trains_a_fresh_dcg_per_perturbed_set(etoy):
     assert _value(_metrics(etoy.ws), "p2", "angle", "mae", 0.15) != pytest.approx(retrain_mae)
 
 
-def test_p2_retrain_refuses_drive_runs_and_unknown_modes(etoy):
-    with pytest.raises(UsageError, match="compares DCG models"):
-        evaluate_run(etoy.ws, etoy.drive, grid=EvalGrid(p2_mode="retrain", ks=(K,)))
+def test_p2_retrain_of_a_drive_run_retrains_dcg_then_drive(etoy):
+    grid = EvalGrid(p1=(), p2=(0.15,), p3=(), pgd=False, ks=(K,), p2_mode="retrain")
+    runs_before = {m.id for m in etoy.ws.manifests("run")}
+    evaluate_run(etoy.ws, etoy.drive, grid=grid)
+    fresh = {m.extra["stage"]: m for m in etoy.ws.manifests("run") if m.id not in runs_before}
+    assert set(fresh) == {"dcg", "drive"}
+    assert fresh["dcg"].inputs["concepts"] == etoy.perturbed[0.15]
+    assert fresh["drive"].inputs["teacher"] == fresh["dcg"].id
+    drive_saved = run_layout.read_config(etoy.ws.path("run", etoy.drive))["drive"]
+    assert run_layout.read_config(etoy.ws.path("run", fresh["drive"].id))["drive"] == drive_saved
+    rows = _metrics(etoy.ws)
+    assert _value(rows, "p2_retrain", "concepts", "teacher_overlap", 0.15, K) >= 0
+
+
+def test_p2_retrain_of_a_drive_run_whose_parent_is_gone_is_refused(etoy):
+    shutil.rmtree(etoy.ws.path("run", etoy.dcg))
+    grid = EvalGrid(p1=(), p2=(0.15,), p3=(), pgd=False, ks=(K,), p2_mode="retrain")
+    with pytest.raises(NotFoundError, match=r"retrains its DCG parent \w+, which is gone"):
+        evaluate_run(etoy.ws, etoy.drive, grid=grid)
+
+
+def test_p2_unknown_modes_are_refused(etoy):
     out = CliRunner().invoke(
         app, ["-w", str(etoy.ws.root), "evaluate", "--run", etoy.dcg, "--p2", "regrow"]
     )

@@ -95,3 +95,10 @@ def test_ablation_labels():
     assert ablation_label("ci,si") == "A+Ci+Si"
     assert ablation_label("ci,si,co,so") == "all"
     assert ablation_label("so") == "A+So"
+
+
+def test_p2_columns_say_transfer_or_retrain():
+    from pipeline.report import _level_name
+
+    assert _level_name(res.P2, 0.1) == "P2 transfer rate=0.1"
+    assert _level_name(res.P2_RETRAIN, 0.1) == "P2 retrain rate=0.1"

@@ -36,7 +36,7 @@ from pipeline.workspace import LATEST, Workspace, check_name
 from training import dcg, runs
 from training.checkpoints import CLIP_TOWER, load_checkpoint, model_from_checkpoint
 from training.data import Batch, SplitData, batches
-from training.drive_config import PRESETS, DriveConfig
+from training.drive_config import PRESETS, DriveConfig, saved_drive_config
 from training.drive_losses import (
     COS,
     LOSS_NAMES,
@@ -402,7 +402,7 @@ def _finished(ws: Workspace, run_id: str) -> DriveResult:
         cache_hit=True,
         teacher=saved["teacher"],
         inputs=TrainInputs(**saved["inputs"]),
-        config=replace(DriveConfig(), **_drive_fields(saved["drive"])),
+        config=saved_drive_config(saved["drive"]),
         best_epoch=extra["best_epoch"],
         epochs=extra["epochs"],
         resumed_from=extra["epochs"],
@@ -410,10 +410,6 @@ def _finished(ws: Workspace, run_id: str) -> DriveResult:
         dependability=extra["dependability"],
         attack=extra.get("attack_objective", []),
     )
-
-
-def _drive_fields(saved: dict) -> dict:
-    return {**saved, "losses": tuple(saved["losses"])}
 
 
 def build_student(trained: dcg.TrainedModel, config: DriveConfig) -> DCGModel:

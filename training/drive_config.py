@@ -126,6 +126,14 @@ PRESETS: dict[str, DriveConfig] = {
 }
 
 
+def saved_drive_config(saved: dict) -> DriveConfig:
+    """The DriveConfig a run's config.json `drive` entry records (unknown keys are ignored)."""
+    known = {f.name for f in fields(DriveConfig)}
+    values = {k: v for k, v in saved.items() if k in known}
+    values["losses"] = tuple(saved.get("losses", ()))
+    return replace(DriveConfig(), **values)
+
+
 def drive_config(preset: str = "paper", **overrides: object) -> DriveConfig:
     """A preset with some fields replaced (None leaves the preset's value)."""
     if preset not in PRESETS:

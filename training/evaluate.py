@@ -38,12 +38,12 @@ from pipeline.errors import InputDataError, NotFoundError, PipelineError, UsageE
 from pipeline.progress import progress_bar
 from pipeline.workspace import Workspace, reading
 from training import runs as run_layout
-from training.config import config_from_dict
 from training.data import SplitData
-from training.dcg import TrainedModel, load_data, load_trained, read_saved, train_dcg
+from training.dcg import TrainedModel, load_data, load_trained, read_saved
 from training.drive_views import load_view_clip
 from training.eval_metrics import check_k, error_metrics, mean_overlap, topk_indices
 from training.inputs import text_embeddings
+from training.p2_retrain import retrain
 from training.p3 import MODEL as P3_MODEL
 from training.p3 import check_scope, draw_seed, noisy_images, noisy_text
 from training.perturbations import (
@@ -292,28 +292,20 @@ class _Evaluator:
         model.g.set_concepts(noisy_text(*args, condition.level, seed).to(model.g.text.device))
         return model, replace(self.own_clean, images=images)
 
-    def _retrained(self, ws: Workspace, run: _Run) -> dict[float, torch.nn.Module]:
-        """A fresh DCG per perturbed set, same data, config and seed (`--p2 retrain`)."""
-        stage = run.saved.get("stage")
-        if stage != "dcg":
-            raise UsageError(
-                f"--p2 retrain compares DCG models; run {run.ref.id} is a {stage} run "
-                "(use the default swap mode for it)"
-            )
-        config = config_from_dict(run.saved["config"])
-        device = self.model.g.text.device
-        models = {}
-        for rate, set_id in self.p2_sets.items():
-            fresh = train_dcg(
-                ws,
-                dataset=self.inputs.dataset,
-                embeddings=self.inputs.embeddings,
-                concepts=set_id,
-                config=config,
-            )
-            log.info("P2 retrain at rate %g: DCG run %s on set %s", rate, fresh.run_id, set_id)
-            models[rate] = load_trained(ws, fresh.run_id, device=str(device)).model
-        return models
+    def _retrained(self, ws: Workspace, run: _Run) -> dict:
+        """`--p2 retrain`: the run's recipe retrained on each perturbed set (p2_retrain)."""
+        parent = None
+        if run.saved.get("stage") == "drive" and run.teacher is not None:
+            parent = run.teacher.config.to_dict()
+        return retrain(
+            ws,
+            run_id=run.ref.id,
+            saved=run.saved,
+            teacher_config=parent,
+            inputs=self.inputs,
+            sets=self.p2_sets,
+            device=str(self.model.g.text.device),
+        )
 
     def conditions(self) -> list[Condition]:
         grid = self.grid
@@ -341,7 +333,8 @@ class _Evaluator:
             teacher = teacher and _with_concepts(teacher, self.p2_text[condition.level])
             concept_set = self.p2_sets[condition.level]
         elif condition.perturbation == res.P2_RETRAIN:
-            model = self.p2_models[condition.level]
+            model = self.p2_models[condition.level].model
+            teacher = self.p2_models[condition.level].teacher
             concept_set = self.p2_sets[condition.level]
         elif condition.perturbation == res.P3:
             model, data = self._p3(condition)

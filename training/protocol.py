@@ -9,9 +9,8 @@ space), P3's scope, and the training attack's objective per epoch (start point, 
 from __future__ import annotations
 
 import json
-from dataclasses import fields
 
-from training.drive_config import DriveConfig
+from training.drive_config import DriveConfig, saved_drive_config
 
 
 def _attack(config: DriveConfig) -> dict:
@@ -41,9 +40,7 @@ def run_protocol(
     }
     drive = saved.get("drive")
     if drive:
-        known = {f.name for f in fields(DriveConfig)}
-        values = {k: v for k, v in drive.items() if k in known}
-        trained = DriveConfig(**{**values, "losses": tuple(drive.get("losses", ()))})
+        trained = saved_drive_config(drive)
         found.update(
             concept_scale=trained.concept_scale,
             bottleneck_scale=saved.get("bottleneck_scale", "logit"),
