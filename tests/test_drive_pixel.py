@@ -22,12 +22,19 @@ from training.drive_config import drive_config
 FRAMES = {"train": 8, "validation": 4, "test": 2}
 
 
-def test_pixel_space_drive_trains_and_finetune_clip_moves_the_image_tower(tmp_path: Path) -> None:
-    ws = Workspace(tmp_path / "ws")
-    make_dataset(ws, frames_per_split=FRAMES, segments_per_split=2)
-    embed(ws, clip="tiny", concepts=["quick"], noise=(), workers=0, device="cpu")
+def tiny_clip_dcg(
+    root: Path, *, frames: dict[str, int] = FRAMES, noise: tuple[float, ...] = ()
+) -> tuple[Workspace, str]:
+    """Synthetic frames embedded with the real tiny CLIP, and a one-epoch small DCG on them."""
+    ws = Workspace(root)
+    make_dataset(ws, frames_per_split=frames, segments_per_split=2)
+    embed(ws, clip="tiny", concepts=["quick"], noise=noise, workers=0, device="cpu")
     dcg_config = preset_config("demo", d_model=16, ffn=32, heads=2, head_hidden=16, epochs=1)
-    teacher = train_dcg(ws, concepts="quick", config=dcg_config).run_id
+    return ws, train_dcg(ws, concepts="quick", config=dcg_config).run_id
+
+
+def test_pixel_space_drive_trains_and_finetune_clip_moves_the_image_tower(tmp_path: Path) -> None:
+    ws, teacher = tiny_clip_dcg(tmp_path / "ws")
     pixel = dict(pgd_space="pixel", pgd_steps=1, k1=3, k2=3, epochs=1, adapter_hidden=8)
 
     result = train_drive(ws, from_run=teacher, config=drive_config("demo", **pixel))

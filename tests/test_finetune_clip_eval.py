@@ -8,13 +8,11 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from pipeline import results as res
-from pipeline.embed import embed
 from pipeline.workspace import Workspace
-from tests.dataset_factory import make_dataset
 from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
+from tests.test_drive_pixel import tiny_clip_dcg
 from training import runs
-from training.config import preset_config
-from training.dcg import load_data, load_trained, train_dcg
+from training.dcg import load_data, load_trained
 from training.drive import train_drive
 from training.drive_config import drive_config
 from training.evaluate import EvalGrid, evaluate_run
@@ -31,11 +29,7 @@ def _clean_predictions(ws: Workspace, run: str) -> np.ndarray:
 
 
 def test_finetune_clip_run_evaluates_through_its_own_tower(tmp_path: Path) -> None:
-    ws = Workspace(tmp_path / "ws")
-    make_dataset(ws, frames_per_split=FRAMES, segments_per_split=2)
-    embed(ws, clip="tiny", concepts=["quick"], noise=(0.08,), workers=0, device="cpu")
-    dcg_config = preset_config("demo", d_model=16, ffn=32, heads=2, head_hidden=16, epochs=1)
-    teacher = train_dcg(ws, concepts="quick", config=dcg_config).run_id
+    ws, teacher = tiny_clip_dcg(tmp_path / "ws", frames=FRAMES, noise=(0.08,))
     tuned = dict(pgd_space="pixel", pgd_steps=1, k1=3, k2=3, epochs=2, adapter_hidden=8)
     run = train_drive(
         ws, from_run=teacher, config=drive_config("demo", finetune_clip=True, lr=1e-2, **tuned)

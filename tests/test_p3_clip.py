@@ -9,14 +9,11 @@ import pytest
 import torch
 
 from pipeline import results as res
-from pipeline.embed import embed
 from pipeline.workspace import Workspace
-from tests.dataset_factory import make_dataset
 from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
+from tests.test_drive_pixel import tiny_clip_dcg
 from tests.test_model import tiny_model
 from training import p3
-from training.config import preset_config
-from training.dcg import train_dcg
 from training.evaluate import EvalGrid, evaluate_run
 
 K = 3
@@ -33,11 +30,7 @@ def _overlaps(ws: Workspace) -> list[float]:
 
 
 def test_p3_through_clip_moves_a_dcg_top_k_and_is_cached(tmp_path: Path) -> None:
-    ws = Workspace(tmp_path / "ws")
-    make_dataset(ws, frames_per_split=FRAMES, segments_per_split=2)
-    embed(ws, clip="tiny", concepts=["quick"], noise=(), workers=0, device="cpu")
-    config = preset_config("demo", d_model=16, ffn=32, heads=2, head_hidden=16, epochs=1)
-    run = train_dcg(ws, concepts="quick", config=config).run_id
+    ws, run = tiny_clip_dcg(tmp_path / "ws", frames=FRAMES)
     grid = dict(p1=(), p2=(), p3=(0.03,), p3_draws=2, pgd=False, ks=(K,))
 
     evaluate_run(ws, run, grid=EvalGrid(**grid, p3_scope="head"))

@@ -16,6 +16,7 @@ import copy
 import hashlib
 import logging
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -78,6 +79,38 @@ def _params(clip: ClipModel, sigma: float, seed: int) -> dict:
     return {"clip": clip.source.identity(), "sigma": sigma, "draw_seed": seed}
 
 
+def encoded_split(
+    ws: Workspace,
+    inputs: TrainInputs,
+    clip: ClipModel,
+    split: str,
+    params: dict,
+    *,
+    sigmas: tuple[float, ...] = (),
+    batch_size: int = embed.DEFAULT_BATCH,
+    workers: int | None = None,
+) -> Path:
+    """The folder of a `noisy_clip` artefact: the split (and P1 sigmas) through this CLIP,
+    keyed by the dataset, split and `params`; encoded on the first call only."""
+    key = {"dataset": inputs.dataset, "split": split}
+    artefact = artifact_id(KIND, key, params, SCHEMA_VERSION)
+    if not ws.exists(KIND, artefact):
+        with ws.publishing(
+            KIND, artefact, inputs=key, parameters=params, schema_version=SCHEMA_VERSION
+        ) as (staging, manifest):
+            embed.encode_split(
+                clip,
+                staging,
+                dataset_path(ws, inputs),
+                split,
+                batch_size=batch_size,
+                workers=embed.loader_workers(workers, clip.device),
+                sigmas=sigmas,
+            )
+            manifest.extra = {"content": embed.IMAGE, "split": split, **params}
+    return ws.path(KIND, artefact)
+
+
 def noisy_images(
     ws: Workspace,
     inputs: TrainInputs,
@@ -87,31 +120,14 @@ def noisy_images(
     seed: int,
     *,
     tag: str | None = None,
-    batch_size: int = embed.DEFAULT_BATCH,
-    workers: int | None = None,
 ) -> np.ndarray:
     """The split's frames [n, d] through CLIP with one draw's parameter noise (cached; tag: a
     --finetune-clip run whose own image tower this CLIP carries)."""
-    inputs_key = {"dataset": inputs.dataset, "split": split}
     params = {**_params(clip, sigma, seed), **({"tuned": tag} if tag else {})}
-    artefact = artifact_id(KIND, inputs_key, params, SCHEMA_VERSION)
-    if not ws.exists(KIND, artefact):
-        noisy = _noisy_clip(clip, sigma, seed)
-        workers = embed.loader_workers(workers, clip.device)
-        with ws.publishing(
-            KIND, artefact, inputs=inputs_key, parameters=params, schema_version=SCHEMA_VERSION
-        ) as (staging, manifest):
-            embed.encode_split(
-                noisy,
-                staging,
-                dataset_path(ws, inputs),
-                split,
-                batch_size=batch_size,
-                workers=workers,
-            )
-            manifest.extra = {"content": embed.IMAGE, "split": split, **params}
-        log.info("P3 sigma %g: re-encoded %s frames with a noisy CLIP", sigma, split)
-    return np.load(ws.path(KIND, artefact) / embed.image_file(split), mmap_mode="r")
+    noisy = _noisy_clip(clip, sigma, seed)
+    folder = encoded_split(ws, inputs, noisy, split, params)
+    log.info("P3 sigma %g: %s frames through a noisy CLIP in %s", sigma, split, folder.name)
+    return np.load(folder / embed.image_file(split), mmap_mode="r")
 
 
 def noisy_text(

@@ -16,12 +16,12 @@ import torch
 
 from pipeline import embed
 from pipeline.clip_models import ClipModel
-from pipeline.workspace import Workspace, artifact_id
+from pipeline.workspace import Workspace
 from training.checkpoints import tower_state
 from training.data import SplitData, batches
 from training.drive_views import PixelView, load_view_clip
-from training.inputs import TrainInputs, dataset_path
-from training.p3 import KIND, SCHEMA_VERSION
+from training.inputs import TrainInputs
+from training.p3 import encoded_split
 
 
 def tuned_clip(
@@ -44,28 +44,10 @@ def tuned_split(
     tag: str,
     split: str,
     sigmas: tuple[float, ...],
-    batch_size: int = embed.DEFAULT_BATCH,
 ) -> dict[float | None, np.ndarray]:
     """The split's frames (None) and P1-noisy frames (each sigma) through the tuned tower."""
-    key = {"dataset": inputs.dataset, "split": split}
     params = {"clip": clip.source.identity(), "tuned": tag, "sigmas": list(sigmas)}
-    artefact = artifact_id(KIND, key, params, SCHEMA_VERSION)
-    if not ws.exists(KIND, artefact):
-        workers = embed.loader_workers(None, clip.device)
-        with ws.publishing(
-            KIND, artefact, inputs=key, parameters=params, schema_version=SCHEMA_VERSION
-        ) as (staging, manifest):
-            embed.encode_split(
-                clip,
-                staging,
-                dataset_path(ws, inputs),
-                split,
-                batch_size=batch_size,
-                workers=workers,
-                sigmas=sigmas,
-            )
-            manifest.extra = {"content": embed.IMAGE, "split": split, **params}
-    folder = ws.path(KIND, artefact)
+    folder = encoded_split(ws, inputs, clip, split, params, sigmas=sigmas)
     return {
         sigma: np.load(folder / embed.image_file(split, sigma), mmap_mode="r")
         for sigma in (None, *sigmas)
