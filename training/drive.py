@@ -5,12 +5,16 @@ gains a residual adapter on the image embedding (identity at start, `adapter_hid
 CLIP stays untouched (`finetune_clip`, pixel space only, also trains CLIP's image tower). Per
 batch: PGD finds a perturbation that increases the chosen perturbation terms (Si, So; Ci and Co
 do not depend on it) on the student, then one Adam step on
-`L_init + l1*Ci + l2*Si + l3*Co + l4*So` (drive_losses). The shared loop (training.loop.fit)
-runs the epochs, resume and checkpoints; every epoch also records, on the validation split,
-all four terms under a fixed-seed attack, the teacher-student top-k overlap and the total
-(`val_drive_loss`). The best checkpoint is the one with the lowest supervised validation loss,
-as in DCG: the total is ~all lambda-weighted concept terms (l1 = l2 = 1e2), so choosing by it
-would ignore accuracy, and a student whose heads collapse to constants scores well on it.
+`L_init + l1*Ci + l2*Si + l3*Co + l4*So` (drive_losses; Ci/Si on `concept_scale`, the
+paper's cosine by default). The student's clean and perturbed passes share one dropout mask
+(training.dropout), and each batch records the attack objective at its start point and after
+its last step (`pgd_start`, `pgd_end`; the manifest's `attack_objective` per epoch). The
+shared loop (training.loop.fit) runs the epochs, resume and checkpoints; every epoch also
+records, on the validation split, all four terms under a fixed-seed attack, the
+teacher-student top-k overlap and the total (`val_drive_loss`). The best checkpoint is the one
+with the lowest supervised validation loss, as in DCG: the total is ~all lambda-weighted
+concept terms (l1 = l2 = 1e2), so choosing by it would ignore accuracy, and a student whose
+heads collapse to constants scores well on it.
 
 Run layout: that of a DCG run (training.runs), with `config.json` holding `stage: "drive"`,
 `teacher` (the DCG run id), `config` (the teacher's DCG settings overlaid with DRIVE's, so

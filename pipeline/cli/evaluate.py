@@ -43,7 +43,8 @@ def evaluate_command(
     p2: str | None = typer.Option(
         None,
         help=f"P2 synonym rates, {LEVELS}: 0.05,0.1,0.15); 'retrain' or 'retrain:RATES' trains "
-        "a fresh DCG per perturbed set instead of swapping its text embeddings in.",
+        "a fresh DCG per perturbed set (a DRIVE run: then DRIVE from it) instead of swapping "
+        "its text embeddings in (the report's 'transfer').",
     ),
     p3: str | None = typer.Option(None, help=f"P3 parameter sigmas, {LEVELS}: 0.01,0.02,0.03)."),
     p3_draws: int | None = typer.Option(None, help="Seeded draws per P3 sigma (default: 5)."),
