@@ -24,14 +24,14 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pipeline.embed import embed
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
+from pipeline.embed.stage import embed
 from tests.dataset_factory import make_dataset
-from training import p3
-from training.config import preset_config
-from training.dcg import load_data, load_trained, train_dcg
-from training.drive_views import load_view_clip
-from training.perturbations import with_parameter_noise
+from training.dcg.config import preset_config
+from training.dcg.train import load_data, load_trained, train_dcg
+from training.drive.views import load_view_clip
+from training.evaluate import p3
+from training.evaluate.perturbations import with_parameter_noise
 from training.predict import predict
 
 

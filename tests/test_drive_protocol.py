@@ -6,9 +6,9 @@ import torch
 
 from tests.test_model import D, random_signals, tiny_model
 from training.data import Batch
-from training.drive import DriveLoss
-from training.drive_config import drive_config
-from training.drive_views import EmbeddingView
+from training.drive.config import drive_config
+from training.drive.objective import DriveLoss
+from training.drive.views import EmbeddingView
 
 
 def tiny_batch(steps: int = 6) -> Batch:
@@ -34,7 +34,7 @@ def test_so_is_zero_at_eps_zero_with_dropout_on() -> None:
 
 
 def test_shared_mask_leaves_the_random_stream_where_it_was() -> None:
-    from training.dropout import SharedMask
+    from training.drive.dropout import SharedMask
 
     torch.manual_seed(0)
     mask = SharedMask("cpu")

@@ -7,15 +7,16 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
-from pipeline import results as res
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
+from pipeline.results import tables as res
 from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
 from tests.test_drive_pixel import tiny_clip_dcg
 from training import runs
-from training.dcg import load_data, load_trained
-from training.drive import train_drive
-from training.drive_config import drive_config
-from training.evaluate import EvalGrid, evaluate_run
+from training.dcg.train import load_data, load_trained
+from training.drive.config import drive_config
+from training.drive.train import train_drive
+from training.evaluate.grid import EvalGrid
+from training.evaluate.stage import evaluate_run
 from training.predict import predict
 
 FRAMES = {"train": 8, "validation": 4, "test": 4}

@@ -8,13 +8,14 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from pipeline import results as res
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
+from pipeline.results import tables as res
 from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
 from tests.test_drive_pixel import tiny_clip_dcg
 from tests.test_model import tiny_model
-from training import p3
-from training.evaluate import EvalGrid, evaluate_run
+from training.evaluate import p3
+from training.evaluate.grid import EvalGrid
+from training.evaluate.stage import evaluate_run
 
 K = 3
 FRAMES = {"train": 8, "validation": 4, "test": 4}

@@ -8,11 +8,11 @@ import matplotlib.image as mpimg
 import pytest
 from typer.testing import CliRunner
 
-from pipeline import results as res
 from pipeline.cli import app
-from pipeline.errors import NotFoundError
-from pipeline.report import CONTROL_ROW, ROW_A, ablation_label, build_report
-from pipeline.workspace import Workspace
+from pipeline.core.errors import NotFoundError
+from pipeline.core.workspace import Workspace
+from pipeline.results import tables as res
+from pipeline.results.report import CONTROL_ROW, ROW_A, ablation_label, build_report
 from tests.test_results import DCG, DRIVE, write_sample
 
 runner = CliRunner()
@@ -98,7 +98,7 @@ def test_ablation_labels():
 
 
 def test_p2_columns_say_transfer_or_retrain():
-    from pipeline.report import _level_name
+    from pipeline.results.report import _level_name
 
     assert _level_name(res.P2, 0.1) == "P2 transfer rate=0.1"
     assert _level_name(res.P2_RETRAIN, 0.1) == "P2 retrain rate=0.1"
