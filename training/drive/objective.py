@@ -14,9 +14,9 @@ import torch
 from torch import Tensor
 
 from training.data import Batch
-from training.drive.config import DriveConfig
+from training.drive.config import COS, PERTURBED, DriveConfig
 from training.drive.dropout import SharedMask
-from training.drive.losses import COS, PERTURBED, dependability_terms, topk_overlap
+from training.drive.losses import dependability_terms, topk_overlap
 from training.drive.pgd import pgd
 from training.drive.views import View
 from training.losses import supervised_terms

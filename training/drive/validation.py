@@ -14,8 +14,8 @@ import torch
 from pipeline.embed import cache
 from training.data import SplitData, batches
 from training.dcg import train as dcg
-from training.drive.config import DriveConfig
-from training.drive.losses import LOSS_NAMES, PERTURBED, topk_overlap
+from training.drive.config import LOSS_NAMES, PERTURBED, DriveConfig
+from training.drive.losses import topk_overlap
 from training.drive.objective import attack, concept_divisor, config_terms
 from training.drive.tuned_clip import reencoded
 from training.drive.views import View
@@ -46,7 +46,7 @@ def dependability_metrics(
     sums = dict.fromkeys((*LOSS_NAMES, "topk_teacher", "topk_pgd"), 0.0)
     frames = 0
     device = teacher.g.text.device
-    for batch in batches(data, config.batch_size):
+    for batch in batches(data, config.optim.batch_size):
         batch = batch.to(device)
         x = view.start(batch)
         delta = attack(model, view, x, batch, PERTURBED, config, generator)
@@ -90,10 +90,10 @@ class EpochMetrics:
     weights: dict[str, float]
 
     def __call__(self, model: DCGModel, row: dict) -> dict[str, float]:
-        seed = self.config.seed + VAL_SEED_OFFSET
+        seed = self.config.optim.seed + VAL_SEED_OFFSET
         own: dict[str, float] = {}
         if self.config.finetune_clip:
-            data = reencoded(self.data, self.view, self.config.batch_size)
+            data = reencoded(self.data, self.view, self.config.optim.batch_size)
             own = validation_metrics(model, data, self.weights, self.teacher.g.text.device)
         found = dependability_metrics(
             model, self.teacher, self.data, self.view, self.config, seed=seed
@@ -122,7 +122,7 @@ def noise_overlap(model: DCGModel, clean: SplitData, noisy: SplitData, k: int) -
 
 def dependability_summary(ws, inputs, student, teacher, val, view, config) -> dict:
     """The manifest's dependability figures: student vs teacher under attack and cached noise."""
-    seed = config.seed + VAL_SEED_OFFSET
+    seed = config.optim.seed + VAL_SEED_OFFSET
     mine = dependability_metrics(student, teacher, val, view, config, seed=seed)
     theirs = dependability_metrics(teacher, teacher, val, view, config, seed=seed)
     noise = {}

@@ -15,7 +15,7 @@ from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
 from training.dcg.config import config_from_dict
 from training.dcg.train import load_trained, train_dcg
-from training.drive.config import saved_drive_config
+from training.drive.config import drive_config_from_dict
 from training.model import DCGModel
 
 log = logging.getLogger(__name__)
@@ -27,6 +27,11 @@ class Retrained:
 
     model: DCGModel
     teacher: DCGModel | None
+
+
+def on_device(config, device: str):
+    """A DCG or DRIVE config whose optimiser settings name this device."""
+    return replace(config, optim=replace(config.optim, device=device))
 
 
 def retrain(
@@ -53,8 +58,8 @@ def retrain(
                 f"--p2 retrain for DRIVE run {run_id} retrains its DCG parent "
                 f"{saved.get('teacher')}, which is gone; restore it or use --p2 swap"
             )
-        drive = replace(saved_drive_config(saved["drive"]), device=device)
-    config = replace(config_from_dict(teacher_config or saved["config"]), device=device)
+        drive = on_device(drive_config_from_dict(saved["drive"]), device)
+    config = on_device(config_from_dict(teacher_config or saved["config"]), device)
     found = {}
     for rate, set_id in sets.items():
         dcg = train_dcg(

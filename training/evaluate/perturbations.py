@@ -28,8 +28,7 @@ from concept_sets.layout import OP_PERTURB
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
 from training.data import SplitData, batches
-from training.drive.config import DriveConfig
-from training.drive.losses import PERTURBED
+from training.drive.config import PERTURBED, DriveConfig
 from training.drive.objective import attack
 from training.drive.views import EmbeddingView
 from training.evaluate.p3 import draw_seed, noisy_copy
@@ -102,7 +101,9 @@ def attack_config(saved: dict, eps: float | None, k: int) -> DriveConfig:
         chosen.update({name: drive[name] for name in EMBEDDING_FIELDS if name in drive})
     if eps is not None:
         chosen["pgd_eps"] = eps
-    return replace(DriveConfig(), **chosen, pgd_space=EMBEDDING, k1=k, k2=k).validate()
+    # embedding space with per-frame steps unless the run's own embedding-space attack says else
+    base = replace(DriveConfig(), pgd_space=EMBEDDING, pgd_step=None)
+    return replace(base, **chosen, pgd_space=EMBEDDING, k1=k, k2=k).validate()
 
 
 def adversarial_images(

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 
-from training.drive.config import DriveConfig, saved_drive_config
+from training.drive.config import DriveConfig, drive_config_from_dict
 
 
 def _attack(config: DriveConfig) -> dict:
@@ -40,7 +40,7 @@ def run_protocol(
     }
     drive = saved.get("drive")
     if drive:
-        trained = saved_drive_config(drive)
+        trained = drive_config_from_dict(drive)
         found.update(
             concept_scale=trained.concept_scale,
             bottleneck_scale=saved.get("bottleneck_scale", "logit"),
