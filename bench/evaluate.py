@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.core.workspace import Workspace
 from pipeline.embed.stage import embed
-from tests.dataset_factory import make_dataset
+from tests.factories.dataset import make_dataset
 from training.dcg.config import preset_config
 from training.dcg.train import load_data, load_trained, train_dcg
 from training.drive.views import load_view_clip

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from tests.test_model import D, random_signals, tiny_model
+from tests.factories.models import D, random_signals, tiny_model
 from training.data import Batch
 from training.drive.config import drive_config
 from training.drive.objective import DriveLoss

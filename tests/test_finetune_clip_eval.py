@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
-from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
 from tests.test_drive_pixel import tiny_clip_dcg
 from training import runs
 from training.dcg.train import load_data, load_trained
@@ -18,6 +18,8 @@ from training.drive.train import train_drive
 from training.evaluate.grid import EvalGrid
 from training.evaluate.stage import evaluate_run
 from training.predict import predict
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 FRAMES = {"train": 8, "validation": 4, "test": 4}
 

@@ -10,12 +10,13 @@ import torch
 
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
-from tests.test_drive import one_thread  # noqa: F401  (autouse: one torch thread)
+from tests.factories.models import tiny_model
 from tests.test_drive_pixel import tiny_clip_dcg
-from tests.test_model import tiny_model
 from training.evaluate import p3
 from training.evaluate.grid import EvalGrid
 from training.evaluate.stage import evaluate_run
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 K = 3
 FRAMES = {"train": 8, "validation": 4, "test": 4}

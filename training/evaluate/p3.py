@@ -22,7 +22,6 @@ import torch
 from torch import nn
 
 from pipeline.clip.models import ClipModel
-from pipeline.core.errors import UsageError
 from pipeline.core.workspace import Workspace, artifact_id
 from pipeline.embed import cache, readers
 from training.evaluate.reencode import KIND, SCHEMA_VERSION, encoded_split
@@ -30,16 +29,7 @@ from training.inputs import TrainInputs
 
 log = logging.getLogger(__name__)
 
-MODEL, HEAD = "model", "head"
-P3_SCOPES = (MODEL, HEAD)
 NOISY_TEXT = "text.npy"
-
-
-def check_scope(scope: str) -> str:
-    """The scope itself, or a UsageError naming --p3-scope."""
-    if scope not in P3_SCOPES:
-        raise UsageError(f"--p3-scope must be model or head, not {scope!r}")
-    return scope
 
 
 def _seed(*parts: object) -> int:

@@ -19,10 +19,9 @@ from training.data import SplitData
 from training.dcg.train import TrainedModel, load_data, load_trained, read_saved
 from training.drive.tuned_clip import tuned_clip
 from training.drive.views import load_view_clip
-from training.evaluate.grid import P2_RETRAIN, Condition, EvalGrid
+from training.evaluate.grid import P2_RETRAIN, P3_MODEL, Condition, EvalGrid
 from training.evaluate.metrics import check_k
 from training.evaluate.p2_retrain import retrain
-from training.evaluate.p3 import MODEL as P3_MODEL
 from training.evaluate.p3 import draw_seed, noisy_images, noisy_text
 from training.evaluate.perturbations import (
     adversarial_images,
