@@ -2,6 +2,8 @@
 
 The hex strings below were computed on the flat layout (commit 38a692f) with the same calls;
 they are the one legitimate hard-coded result in the suite, since they prove ids did not drift.
+The run ids were re-pinned once, on purpose, by issue 14: runs schema 2 (`bias` became
+mean_error / abs_mean_error) and DRIVE's new settings (concept_scale, pgd_step) define new runs.
 """
 
 from __future__ import annotations
@@ -50,6 +52,6 @@ def test_dcg_and_drive_run_ids_are_unchanged(tmp_path: Path) -> None:
     toy = toy_workspace(tmp_path)
     config = preset_config("demo", **DCG_TINY)
     dcg = train_dcg(toy.ws, embeddings=toy.embeddings, concepts=toy.concepts, config=config)
-    assert dcg.run_id == "e4c4f542c774ad67"
+    assert dcg.run_id == "0c7c13840b901004"
     drive = train_drive(toy.ws, from_run=dcg.run_id, config=drive_config("demo", **DRIVE_TINY))
-    assert drive.run_id == "364243644bcd13c7"
+    assert drive.run_id == "66042db70896bc6f"

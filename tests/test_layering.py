@@ -13,11 +13,13 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 OURS = ("pipeline", "training", "concept_sets")
-# The modules other layers may read: formats, cache readers, the CLIP factory, results tables.
+# The modules other layers may read: formats, cache readers, the CLIP factory, results tables,
+# and embed's re-encoding entry point (P3's noisy CLIP, a fine-tuned tower).
 CONTRACTS = (
     "pipeline.prepare.format",
     "pipeline.embed.cache",
     "pipeline.embed.readers",
+    "pipeline.embed.reencode",
     "pipeline.clip.models",
     "pipeline.clip.source",
     "pipeline.results.tables",

@@ -377,21 +377,3 @@ def embed(
     return EmbedResult(
         dataset_id, image_id, text_ids, source.name, source.untrained, computed, frames
     )
-
-
-def encode_split(
-    clip: ClipModel,
-    folder: Path,
-    dataset: Path,
-    split: str,
-    *,
-    batch_size: int,
-    workers: int,
-    sigmas: Sequence[float] = (),
-) -> np.ndarray:
-    """One split's frames (and their P1-noisy copies) through `clip`, with embed's loader ring,
-    noise and preprocessing, written under folder/image/; returns the clean array memory-mapped.
-    P3 re-encodes with a noisy CLIP, a --finetune-clip run with its own image tower."""
-    _embed_split(clip, folder, dataset, split, normalise_sigmas(sigmas), batch_size, workers)
-    shutil.rmtree(folder / PROGRESS_DIR, ignore_errors=True)
-    return np.load(folder / image_file(split), mmap_mode="r")

@@ -13,7 +13,8 @@ import numpy as np
 
 from pipeline.clip.models import ClipModel
 from pipeline.core.workspace import Workspace, artifact_id
-from pipeline.embed import cache, stage
+from pipeline.embed import cache
+from pipeline.embed.reencode import encode_split
 from training.inputs import TrainInputs, dataset_path
 
 KIND = "noisy_clip"
@@ -28,8 +29,6 @@ def encoded_split(
     params: dict,
     *,
     sigmas: tuple[float, ...] = (),
-    batch_size: int = stage.DEFAULT_BATCH,
-    workers: int | None = None,
 ) -> Path:
     """The folder of a `noisy_clip` artefact: the split (and P1 sigmas) through this CLIP,
     keyed by the dataset, split and `params`; encoded on the first call only."""
@@ -39,15 +38,7 @@ def encoded_split(
         with ws.publishing(
             KIND, artefact, inputs=key, parameters=params, schema_version=SCHEMA_VERSION
         ) as (staging, manifest):
-            stage.encode_split(
-                clip,
-                staging,
-                dataset_path(ws, inputs),
-                split,
-                batch_size=batch_size,
-                workers=stage.loader_workers(workers, clip.device),
-                sigmas=sigmas,
-            )
+            encode_split(clip, staging, dataset_path(ws, inputs), split, sigmas=sigmas)
             manifest.extra = {"content": cache.IMAGE, "split": split, **params}
     return ws.path(KIND, artefact)
 
