@@ -25,23 +25,12 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pipeline.core.workspace import Workspace
-from pipeline.embed.stage import embed
-from tests.factories.dataset import make_dataset
-from training.dcg.config import preset_config
-from training.dcg.train import load_data, load_trained, train_dcg
+from tests.factories.tiny_clip import tiny_clip_dcg
+from training.dcg.train import load_data, load_trained
 from training.drive.views import load_view_clip
 from training.evaluate import p3
 from training.evaluate.perturbations import with_parameter_noise
 from training.predict import predict
-
-
-def toy_run(root: Path, frames: int) -> tuple[Workspace, str]:
-    """A synthetic dataset embedded with the tiny CLIP and a one-epoch demo DCG on it."""
-    ws = Workspace(root)
-    make_dataset(ws, frames_per_split={"train": 8, "validation": 4, "test": frames})
-    embed(ws, clip="tiny", concepts=["quick"], noise=(), workers=0, device="cpu")
-    config = preset_config("demo", epochs=1)
-    return ws, train_dcg(ws, concepts="quick", config=config).run_id
 
 
 def main() -> None:
@@ -60,7 +49,8 @@ def main() -> None:
         if args.workspace:
             ws, run = Workspace(args.workspace.resolve()), args.run
         else:
-            ws, run = toy_run(scratch / "ws", args.frames)
+            frames = {"train": 8, "validation": 4, "test": args.frames}
+            ws, run = tiny_clip_dcg(scratch / "ws", frames=frames)
         trained = load_trained(ws, run)
         data = load_data(ws, trained.inputs, args.split, trained.model.spec.max_steps)
         clip = load_view_clip(trained.inputs, ws, "cpu", train_tower=False)

@@ -9,30 +9,13 @@ import pytest
 import torch
 
 from pipeline.clip.models import load_clip
-from pipeline.core.workspace import Workspace
-from pipeline.embed.stage import embed
-from tests.factories.dataset import make_dataset
+from tests.factories.tiny_clip import tiny_clip_dcg
 from training import runs
 from training.checkpoints import load_checkpoint
-from training.dcg.config import preset_config
-from training.dcg.train import train_dcg
 from training.drive.config import drive_config
 from training.drive.train import CLIP_TOWER, train_drive
 
 pytestmark = pytest.mark.usefixtures("one_thread")
-
-FRAMES = {"train": 8, "validation": 4, "test": 2}
-
-
-def tiny_clip_dcg(
-    root: Path, *, frames: dict[str, int] = FRAMES, noise: tuple[float, ...] = ()
-) -> tuple[Workspace, str]:
-    """Synthetic frames embedded with the real tiny CLIP, and a one-epoch small DCG on them."""
-    ws = Workspace(root)
-    make_dataset(ws, frames_per_split=frames, segments_per_split=2)
-    embed(ws, clip="tiny", concepts=["quick"], noise=noise, workers=0, device="cpu")
-    dcg_config = preset_config("demo", d_model=16, ffn=32, heads=2, head_hidden=16, epochs=1)
-    return ws, train_dcg(ws, concepts="quick", config=dcg_config).run_id
 
 
 def test_pixel_space_drive_trains_and_finetune_clip_moves_the_image_tower(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import pytest
 
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
-from tests.test_drive_pixel import tiny_clip_dcg
+from tests.factories.tiny_clip import tiny_clip_dcg
 from training import runs
 from training.dcg.train import load_data, load_trained
 from training.drive.config import drive_config

@@ -11,7 +11,7 @@ import torch
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
 from tests.factories.models import tiny_model
-from tests.test_drive_pixel import tiny_clip_dcg
+from tests.factories.tiny_clip import tiny_clip_dcg
 from training.evaluate import p3
 from training.evaluate.grid import EvalGrid
 from training.evaluate.stage import evaluate_run
