@@ -72,8 +72,10 @@ def main() -> None:
             draws.append(time.perf_counter() - start)
         per_draw = sorted(draws)[len(draws) // 2]
         print(f"split {args.split}: {data.rows} frames, {len(data)} segments, run {run}")
+        print(f"clean evaluation (median of 3): {clean:.3f} s")
         print(
-            f"clean evaluation: {clean:.3f} s; P3 draw (median of {len(draws)}): {per_draw:.3f} s"
+            f"P3 draw (median of {len(draws)}): {per_draw:.3f} s, "
+            f"{data.rows / per_draw:.0f} frames/s re-encoded"
         )
         print(f"P3 draw / clean evaluation: {per_draw / clean:.1f}x")
     finally:
