@@ -36,7 +36,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "pipeline.comma2k19": ("pipeline.core",),
     "pipeline.synthetic": ("pipeline.core", "pipeline.comma2k19"),
     "pipeline.prepare": ("pipeline.core", "pipeline.comma2k19", "pipeline.synthetic"),
-    "pipeline.results": ("pipeline.core",),
+    # The report page shows the evaluated dataset's frames, read through its published format.
+    "pipeline.results": ("pipeline.core", "pipeline.prepare.format"),
     "concept_sets": ("pipeline.core", "pipeline.clip.models", "concept_sets"),
     "pipeline.clip": (
         "pipeline.core",

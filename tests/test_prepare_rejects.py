@@ -40,7 +40,7 @@ def test_bad_segments_are_rejected_with_their_reason(raw_tree, tmp_path):
         "missing_array": lambda d: factories.delete_array(d, layout.SPEED_VALUE),
         "missing_video": lambda d: (d / layout.VIDEO).unlink(),
         "nan_in_array": lambda d: factories.fill_nan(d, "steering_angle", 0.2),
-        "empty_array": lambda d: factories.make_empty(d, "radar"),
+        "empty_array": lambda d: factories.make_empty(d, "speed"),
         "video_shorter_than_frame_times": lambda d: factories.truncate_video(d, 0.4),
         "corrupt_video": lambda d: factories.corrupt_video(d),
         "can_coverage": lambda d: factories.cut_coverage_gap(d, 1.0, 2.5),

@@ -39,6 +39,10 @@ ROAD_WORKS_P = 0.2
 
 
 FRAME_TIMES_DELTA_P = 0.3
+# Real CAN and radar logs start 30-45 ms after the first video frame; this share of segments
+# does the same, the rest start their logs a little before the video.
+LATE_LOGS_P = 0.4
+LATE_LOGS_S = (0.030, 0.045)
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,7 @@ class SegmentSpec:
     lane_count: int = 2
     ego_lane: int = 0
     road_works: bool = False
+    log_delay_s: float = 0.0  # > 0: CAN and radar logs start this long after the first frame
 
     def route_time(self, t_boot: np.ndarray) -> np.ndarray:
         """Boot-clock times to the route's signal time."""
@@ -91,6 +96,16 @@ def _choice(rng: np.random.Generator, field: str, p: tuple[float, ...]) -> str:
     return str(rng.choice(layout.SCENE_VALUES[field], p=p))
 
 
+def log_delay_of(segment_seed: int) -> float:
+    """How long after the first frame a segment's logs start (0: before it), from its seed.
+
+    Drawn from its own generator so the rest of the plan (route ids, seeds) stays as it was.
+    """
+    rng = np.random.default_rng([segment_seed, 11])
+    late, delay = rng.random() < LATE_LOGS_P, rng.uniform(*LATE_LOGS_S)
+    return float(delay) if late else 0.0
+
+
 def plan_segments(segments: int, seed: int, seconds: float) -> list[PlannedSegment]:
     """Routes of 1-4 segments with their names, boot clocks and scene attributes."""
     rng = np.random.default_rng([seed, 0])
@@ -109,8 +124,9 @@ def plan_segments(segments: int, seed: int, seconds: float) -> list[PlannedSegme
         for number in range(size):
             lanes = int(rng.choice(np.arange(1, 5), p=LANE_COUNT_P))
             delta = int(rng.choice((-2, -1, 1, 2))) if rng.random() < FRAME_TIMES_DELTA_P else 0
+            segment_seed = int(rng.integers(2**32))
             spec = SegmentSpec(
-                seed=int(rng.integers(2**32)),
+                seed=segment_seed,
                 route_seed=route_seed,
                 route_time_s=number * seconds,
                 boot_start_s=boot_origin + number * seconds,
@@ -122,6 +138,7 @@ def plan_segments(segments: int, seed: int, seconds: float) -> list[PlannedSegme
                 lane_count=lanes,
                 ego_lane=int(rng.integers(lanes)),
                 road_works=bool(rng.random() < ROAD_WORKS_P),
+                log_delay_s=log_delay_of(segment_seed),
             )
             planned.append(PlannedSegment(route_id, number, spec))
     return _shorten_some(rng, planned, frames)

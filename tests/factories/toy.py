@@ -1,15 +1,18 @@
 """The toy workspace: a learnable toy problem the training tests share.
 
-It holds a prepared dataset with smooth per-segment signals (and stretches with no lead), an
-image cache whose embeddings encode the frame's signals along fixed directions, and a concept
-set whose text embeddings include those directions; all in the layouts of
-pipeline/prepare/format.py and pipeline/embed/cache.py, so the tests need no CLIP."""
+It holds a prepared dataset with smooth per-segment signals (and stretches with no lead) and a
+few real JPEG frames cycled over its rows (for the report page), an image cache whose
+embeddings encode the frame's signals along fixed directions, and a concept set whose text
+embeddings include those directions; all in the layouts of pipeline/prepare/format.py and
+pipeline/embed/cache.py, so the tests need no CLIP."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -18,7 +21,7 @@ from concept_sets import registry
 from pipeline.core.workspace import Workspace, artifact_id
 from pipeline.embed import cache
 from pipeline.prepare import format as fmt
-from tests.factories.dataset import publish_dataset
+from tests.factories.dataset import publish_dataset, synthetic_frame
 
 TOY_DIM = 16
 
@@ -53,6 +56,13 @@ def _signals(rng: np.random.Generator, steps: int) -> np.ndarray:
     return np.stack([angle, distance, speed], axis=1).astype(np.float32)
 
 
+@functools.cache
+def _toy_jpegs(count: int = 8) -> tuple[bytes, ...]:
+    """A few decodable 224x224 road-like JPEGs the toy frames cycle through."""
+    rng = np.random.default_rng(99)
+    return tuple(cv2.imencode(".jpg", synthetic_frame(rng))[1].tobytes() for _ in range(count))
+
+
 def _split_table(split: str, segments: int, steps: int, rng: np.random.Generator) -> pa.Table:
     rows: dict[str, list] = {f.name: [] for f in fmt.FRAME_SCHEMA}
     for segment in range(segments):
@@ -66,7 +76,7 @@ def _split_table(split: str, segments: int, steps: int, rng: np.random.Generator
                 "frame_index": frame,
                 "source_frame_index": frame * 5,
                 "t_boot": frame * 0.25,
-                "image": b"jpeg",
+                "image": _toy_jpegs()[(segment * steps + frame) % len(_toy_jpegs())],
                 "steering_angle_deg": float(signals[frame, 0]),
                 "speed_mps": float(signals[frame, 2]),
                 "lead_distance_m": None
@@ -173,6 +183,12 @@ def publish_concepts(ws: Workspace, *, size: int = TOY_CONCEPTS, clip: str = "to
     rng = np.random.default_rng(size)
     text = np.concatenate([dirs[:3], rng.normal(size=(size - 3, TOY_DIM))])
     text /= np.linalg.norm(text, axis=1, keepdims=True)
+    return set_id, publish_text_cache(ws, set_id, text, clip)
+
+
+def publish_text_cache(ws: Workspace, set_id: str, text: np.ndarray, clip: str = "toy-clip") -> str:
+    """Publish a concept set's text embeddings as the toy model's text cache; its id."""
+    text_id = cache.text_cache_id(set_id, toy_identity(clip))
     params = {"content": cache.TEXT, "clip": toy_identity(clip)}
     with ws.publishing(
         cache.KIND,
@@ -183,7 +199,7 @@ def publish_concepts(ws: Workspace, *, size: int = TOY_CONCEPTS, clip: str = "to
     ) as (staging, manifest):
         np.save(staging / cache.TEXT_FILE, text.astype(cache.DTYPE))
         manifest.extra = {**toy_model_extra(clip), "content": cache.TEXT, "concept_set": set_id}
-    return set_id, text_id
+    return text_id
 
 
 def toy_workspace(
