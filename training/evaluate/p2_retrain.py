@@ -2,8 +2,10 @@
 
 A DCG run gets a fresh DCG per perturbed set (same data, config and seed). A DRIVE run gets a
 fresh DCG on the perturbed set and then a DRIVE fine-tuned from it with the run's own DRIVE
-settings; that fresh DCG is its teacher for the teacher overlap. Every run is content-addressed,
-so a second evaluation (or a DCG and a DRIVE run that share the DCG config) reuses them.
+settings; that fresh DCG is its teacher for the teacher overlap. Each perturbed set is one
+distributor job (training/evaluate/tasks.retrain_set), so a pool or a Ray cluster trains them
+side by side. Every run is content-addressed, so a second evaluation (or a DCG and a DRIVE run
+that share the DCG config) reuses them.
 """
 
 from __future__ import annotations
@@ -11,11 +13,13 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, replace
 
+from pipeline.core.distribute import Distributor
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
 from training.dcg.config import config_from_dict
-from training.dcg.train import load_trained, train_dcg
+from training.dcg.train import load_trained
 from training.drive.config import drive_config_from_dict
+from training.evaluate import tasks
 from training.model import DCGModel
 
 log = logging.getLogger(__name__)
@@ -34,20 +38,8 @@ def on_device(config, device: str):
     return replace(config, optim=replace(config.optim, device=device))
 
 
-def retrain(
-    ws: Workspace,
-    *,
-    run_id: str,
-    saved: dict,
-    teacher_config: dict | None,
-    inputs,
-    sets: dict[float, str],
-    device: str,
-) -> dict[float, Retrained]:
-    """Per rate, the run's recipe retrained on that rate's concept set (see module docstring).
-
-    teacher_config: a DRIVE run's DCG parent config (None when the parent run is gone).
-    """
+def _recipe(run_id: str, saved: dict, teacher_config: dict | None, device: str) -> tuple:
+    """The (DCG config, DRIVE config or None) that retrain the run; refuses what cannot be."""
     stage = saved.get("stage")
     if stage not in ("dcg", "drive"):
         raise UsageError(f"--p2 retrain needs a DCG or DRIVE run; run {run_id} is a {stage} run")
@@ -59,20 +51,40 @@ def retrain(
                 f"{saved.get('teacher')}, which is gone; restore it or use --p2 swap"
             )
         drive = on_device(drive_config_from_dict(saved["drive"]), device)
-    config = on_device(config_from_dict(teacher_config or saved["config"]), device)
-    found = {}
-    for rate, set_id in sets.items():
-        dcg = train_dcg(
-            ws, dataset=inputs.dataset, embeddings=inputs.embeddings, concepts=set_id, config=config
-        )
-        fresh = load_trained(ws, dcg.run_id, device=device).model
-        log.info("P2 retrain at rate %g: DCG run %s on set %s", rate, dcg.run_id, set_id)
-        if drive is None:
-            found[rate] = Retrained(fresh, None)
-            continue
-        from training.drive.train import train_drive  # drive imports evaluation's neighbours
+    return on_device(config_from_dict(teacher_config or saved["config"]), device), drive
 
-        student = train_drive(ws, from_run=dcg.run_id, config=drive)
-        log.info("P2 retrain at rate %g: DRIVE run %s from it", rate, student.run_id)
-        found[rate] = Retrained(load_trained(ws, student.run_id, device=device).model, fresh)
+
+def retrain(
+    ws: Workspace,
+    *,
+    run_id: str,
+    saved: dict,
+    teacher_config: dict | None,
+    inputs,
+    sets: dict[float, str],
+    device: str,
+    engine: Distributor,
+) -> dict[float, Retrained]:
+    """Per rate, the run's recipe retrained on that rate's concept set, one engine job a set.
+
+    teacher_config: a DRIVE run's DCG parent config (None when the parent run is gone).
+    """
+    config, drive = _recipe(run_id, saved, teacher_config, device)
+    rates = {set_id: rate for rate, set_id in sets.items()}
+    found: dict[float, Retrained] = {}
+
+    def trained(ids: tuple[str, str, str | None]) -> None:
+        set_id, dcg_id, drive_id = ids
+        rate = rates[set_id]
+        log.info("P2 retrain at rate %g: DCG run %s on set %s", rate, dcg_id, set_id)
+        fresh = load_trained(ws, dcg_id, device=device).model
+        if drive_id is None:
+            found[rate] = Retrained(fresh, None)
+            return
+        log.info("P2 retrain at rate %g: DRIVE run %s from it", rate, drive_id)
+        found[rate] = Retrained(load_trained(ws, drive_id, device=device).model, fresh)
+
+    data = (ws.root, inputs.dataset, inputs.embeddings)
+    jobs = [(*data, set_id, config, drive) for set_id in sets.values()]
+    engine.map(tasks.retrain_set, jobs, on_result=trained)
     return found
