@@ -36,9 +36,11 @@ from pipeline.prepare.segment import process_segment
 from pipeline.prepare.stage import TASK_FAILED, run_segment
 from pipeline.results import tables as res
 from tests.factories.dataset import make_dataset
+from tests.factories.evaluation import eval_toy
 from tests.factories.hub import serve_hub, tiny_chunk_zip
 from tests.factories.prepare import prepare_dir
-from tests.test_evaluate import _session_toy
+from tests.factories.tiny_clip import tiny_clip_dcg
+from training.evaluate import p3
 from training.evaluate.stage import EvalGrid, evaluate
 
 CRASH_MARKER = "_crashed"
@@ -151,22 +153,40 @@ def test_embed_on_ray_gives_byte_identical_arrays(ray_instance, tmp_path, monkey
 
 def _figures(ws: Workspace) -> list[tuple]:
     rows = pq.read_table(res.table_path(ws, "metrics")).to_pylist()
-    keys = ("perturbation", "level", "draw", "task", "metric", "k", "value", "n")
+    keys = ("run_id", "perturbation", "level", "draw", "task", "metric", "k", "value", "n")
     return sorted(tuple(r[k] for k in keys) for r in rows)
 
 
 def test_p3_draws_and_p2_retrains_on_ray_match_a_local_evaluation(ray_instance, tmp_path):
-    toy = _session_toy()
+    toy = eval_toy()
     grid = EvalGrid(p1=(), p2=(0.15,), p2_mode="retrain", p3=(0.02,), p3_draws=2, pgd=False)
+    grid = replace(grid, ks=(5,), p3_scope="head")  # the toy's CLIP is a stand-in
     figures = {}
     for engine in ("local", "ray"):
         shutil.copytree(toy.ws.root, tmp_path / engine)
         ws = Workspace(tmp_path / engine)
-        evaluate(ws, runs=[toy.dcg], grid=replace(grid, ks=(5,)), distributor=engine)
+        evaluate(ws, runs=[toy.dcg, toy.drive], grid=grid, distributor=engine)
         figures[engine] = _figures(ws)
-    perturbations = {row[0] for row in figures["local"]}
-    assert perturbations == {"clean", "p2_retrain", "p3"}
-    assert {row[2] for row in figures["local"] if row[0] == "p3"} == {0, 1}
+    assert {row[0] for row in figures["local"]} == {toy.dcg, toy.drive}
+    assert {row[1] for row in figures["local"]} == {"clean", "p2_retrain", "p3"}
+    assert {row[3] for row in figures["local"] if row[1] == "p3"} == {0, 1}
+    retrained = {row[4:6] for row in figures["local"] if row[:2] == (toy.drive, "p2_retrain")}
+    assert ("concepts", "teacher_overlap") in retrained  # the DRIVE retrain's fresh DCG teacher
+    assert figures["ray"] == figures["local"]
+
+
+def test_p3_draws_through_a_noisy_clip_on_ray_match_a_local_evaluation(ray_instance, tmp_path):
+    ws, run = tiny_clip_dcg(tmp_path / "built", frames={"train": 8, "validation": 4, "test": 4})
+    grid = EvalGrid(p1=(), p2=(), p3=(0.03,), p3_draws=2, pgd=False, ks=(3,))
+    figures = {}
+    for engine in ("local", "ray"):
+        shutil.copytree(ws.root, tmp_path / engine)
+        copy = Workspace(tmp_path / engine)
+        evaluate(copy, runs=[run], grid=grid, distributor=engine)
+        figures[engine] = _figures(copy)
+        assert len(copy.manifests(p3.KIND)) == 4  # the workers re-encoded frames and statements
+    moved = [r[7] for r in figures["local"] if r[1] == "p3" and r[5] == res.OVERLAP]
+    assert len(moved) == 2 and max(moved) < 1.0  # CLIP's noise moved the concepts
     assert figures["ray"] == figures["local"]
 
 

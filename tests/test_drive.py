@@ -20,7 +20,7 @@ from training.data import batches
 from training.dcg.config import preset_config
 from training.dcg.train import load_data, load_trained, train_dcg
 from training.drive.config import drive_config, parse_losses
-from training.drive.losses import divergence, topk_l1, topk_overlap
+from training.drive.losses import dependability_terms, divergence, topk_l1, topk_overlap
 from training.drive.pgd import random_start
 from training.drive.train import build_student, train_drive
 from training.inputs import TRAIN, VALIDATION
@@ -57,17 +57,47 @@ def drive(ws: Workspace, teacher: str, **overrides):
     return train_drive(ws, from_run=teacher, config=drive_config("demo", **DRIVE_TINY | overrides))
 
 
-def test_topk_l1_sums_the_union_of_both_topk_sets_over_2k() -> None:
+def test_topk_l1_sums_each_topk_set_on_its_own_over_2k() -> None:
     a = torch.tensor([[[3.0, 2.0, 1.0, 0.0]]])
     b = torch.tensor([[[0.0, 1.0, 2.0, 5.0]]])
     valid = torch.ones(1, 1, dtype=torch.bool)
-    # k=1: T(a) = {0}, T(b) = {3}; |3 - 0| + |0 - 5| = 8, over 2k = 2
+    # k=1: S_a = {0}, S_b = {3}; |3 - 0| + |0 - 5| = 8, over 2k = 2
     assert float(topk_l1(a, b, 1, valid)) == pytest.approx(4.0)
-    # k=2: T(a) = {0, 1}, T(b) = {3, 2}: every index, 3 + 1 + 1 + 5 = 10 over 4
-    assert float(topk_l1(a, b, 2, valid)) == pytest.approx(2.5)
     assert float(topk_l1(a, a, 2, valid)) == 0.0
     assert float(topk_overlap(a, b, 2, valid)) == 0.0
     assert float(topk_overlap(a, a + 0.1, 2, valid)) == 1.0
+
+
+def test_topk_l1_matches_the_paper_by_hand_on_six_concepts() -> None:
+    """S_a = {0, 1, 2}, S_b = {0, 2, 4} share 0 and 2, which count twice (not once, as a union)."""
+    a = torch.tensor([[[6.0, 5.0, 4.0, 3.0, 2.0, 1.0]]])
+    b = torch.tensor([[[5.0, 0.0, 4.0, 1.0, 6.0, 2.0]]])
+    valid = torch.ones(1, 1, dtype=torch.bool)
+    # |a - b| = 1, 5, 0, 2, 4, 1: over S_a 1 + 5 + 0 = 6, over S_b 1 + 0 + 4 = 5; (6 + 5) / 6
+    assert float(topk_l1(a, b, 3, valid)) == pytest.approx(11 / 6)
+    assert float(topk_l1(b, a, 3, valid)) == pytest.approx(11 / 6)
+
+
+def test_cos_scale_divides_the_concept_terms_by_the_logit_scale() -> None:
+    a = torch.tensor([[[6.0, 5.0, 4.0, 3.0, 2.0, 1.0]]]) * 100
+    b = torch.tensor([[[5.0, 0.0, 4.0, 1.0, 6.0, 2.0]]]) * 100
+    valid = torch.ones(1, 1, dtype=torch.bool)
+    heads = {"angle": torch.zeros(1, 1)}
+    found = dependability_terms(
+        ("ci", "si", "co"),
+        valid=valid,
+        k1=3,
+        k2=3,
+        kind="l1",
+        student=(b, heads),
+        teacher=(a, heads),
+        perturbed=(a, heads),
+        divisor=100.0,
+    )
+    assert float(found["ci"]) == pytest.approx(11 / 6) and float(found["si"]) == pytest.approx(
+        11 / 6
+    )
+    assert float(found["co"]) == 0.0
 
 
 def test_divergences_average_heads_over_valid_frames() -> None:
@@ -95,12 +125,27 @@ def test_drive_run_layout_metrics_and_summary(ws: Workspace, teacher: str) -> No
     assert extra["stage"] == "drive" and extra["teacher"] == teacher
     assert set(result.summary) == {"angle", "distance"}
     assert 0 <= result.dependability["pgd"]["student"] <= 1
+    # the attack is recorded per epoch at its start point and after its last step
+    assert [row["epoch"] for row in extra["attack_objective"]] == [1, 2]
+    for row, epoch in zip(extra["attack_objective"], metrics, strict=True):
+        assert row["start"] == epoch["train_pgd_start"] and row["end"] >= 0
+    assert saved["drive"]["concept_scale"] == "cos" and saved["bottleneck_scale"] == "logit"
+    assert saved["drive"]["pgd_step"] == "l2"  # the demo preset's embedding-space step
     loaded = load_trained(ws, result.run_id)  # evaluation's loader reads a DRIVE run
     assert loaded.model.spec.adapter_hidden == 8
     assert any(k.startswith("g.adapter.") for k in loaded.model.state_dict())
     again = drive(ws, teacher)
     assert again.cache_hit and again.run_id == result.run_id
     assert any("DRIVE MAE" in line for line in again.lines())
+    assert any(line.startswith("attack objective (training, epoch 2)") for line in again.lines())
+
+
+def test_the_paper_preset_attacks_the_pixels_with_the_paper_step() -> None:
+    paper = drive_config("paper")
+    assert (paper.pgd_space, paper.pgd.form, paper.pgd.ball) == ("pixel", "paper", "linf")
+    assert paper.concept_scale == "cos"
+    with pytest.raises(UsageError, match="--pgd-step paper with --pgd-norm l2"):
+        drive_config("paper", pgd_norm="l2")
 
 
 def test_student_starts_as_the_teacher(ws: Workspace, teacher: str) -> None:
@@ -195,6 +240,7 @@ def test_k_larger_than_the_concept_set_is_refused(
         ({"losses": "ci,sx"}, "'sx' is not one of ci, si, co, so"),
         ({"finetune_clip": True}, "--finetune-clip needs --pgd-space pixel"),
         ({"divergence": "kl"}, "--divergence"),
+        ({"concept_scale": "prob"}, "--concept-scale must be cos or logit, not 'prob'"),
     ],
 )
 def test_bad_drive_settings_are_usage_errors(overrides: dict, message: str) -> None:
@@ -234,6 +280,8 @@ def test_cli_drive_stage_and_bad_input(ws: Workspace, teacher: str) -> None:
         (["--pgd-eps", "0"], "--pgd-eps must be > 0"),
         (["--pgd-alpha", "0.5"], "larger than --pgd-eps"),
         (["--losses", "ci,xx"], "'xx' is not one of"),
+        (["--pgd-step", "adam"], "--pgd-step must be paper, sign or l2"),
+        (["--concept-scale", "prob"], "--concept-scale must be cos or logit"),
         (["--from", "nope"], "no run 'nope'"),
     ]:
         result = _cli(ws, "--stage", "drive", "--from", teacher, *tiny, *bad)

@@ -9,27 +9,17 @@ import pytest
 import torch
 
 from pipeline.clip.models import load_clip
-from pipeline.core.workspace import Workspace
-from pipeline.embed.stage import embed
-from tests.factories.dataset import make_dataset
+from tests.factories.tiny_clip import tiny_clip_dcg
 from training import runs
 from training.checkpoints import load_checkpoint
-from training.dcg.config import preset_config
-from training.dcg.train import train_dcg
 from training.drive.config import drive_config
 from training.drive.train import CLIP_TOWER, train_drive
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
-FRAMES = {"train": 8, "validation": 4, "test": 2}
-
 
 def test_pixel_space_drive_trains_and_finetune_clip_moves_the_image_tower(tmp_path: Path) -> None:
-    ws = Workspace(tmp_path / "ws")
-    make_dataset(ws, frames_per_split=FRAMES, segments_per_split=2)
-    embed(ws, clip="tiny", concepts=["quick"], noise=(), workers=0, device="cpu")
-    dcg_config = preset_config("demo", d_model=16, ffn=32, heads=2, head_hidden=16, epochs=1)
-    teacher = train_dcg(ws, concepts="quick", config=dcg_config).run_id
+    ws, teacher = tiny_clip_dcg(tmp_path / "ws")
     pixel = dict(pgd_space="pixel", pgd_steps=1, k1=3, k2=3, epochs=1, adapter_hidden=8)
 
     result = train_drive(ws, from_run=teacher, config=drive_config("demo", **pixel))

@@ -4,10 +4,12 @@ The hex strings below were computed on the flat layout (commit 38a692f) with the
 they are the one legitimate hard-coded result in the suite, since they prove ids did not drift.
 The prepare and embed ids were re-pinned on purpose by issue 16 (synthetic raw SCHEMA_VERSION 2,
 whose segments sometimes start their logs after the first frame, and the new prepare parameters
-grid_start and lead_max_distance_m). Issue 19 re-pinned every id that depends on a dataset (dataset
-SCHEMA_VERSION 2: frames stored as the `datasets` Image feature): the prepare, embed, factory,
-toy dataset and image cache ids and the DCG and DRIVE run ids; the concept-set and text-cache
-ids are still the flat layout's.
+grid_start and lead_max_distance_m). The run ids were re-pinned by issue 14: runs schema 2
+(`bias` became mean_error / abs_mean_error) and DRIVE's new settings (concept_scale, pgd_step)
+define new runs. Issue 19 re-pinned every id that depends on a dataset (dataset SCHEMA_VERSION 2:
+frames stored as the `datasets` Image feature): the prepare, embed, factory, toy dataset and
+image cache ids and the DCG and DRIVE run ids; the concept-set and text-cache ids are still the
+flat layout's.
 """
 
 from __future__ import annotations
@@ -56,6 +58,6 @@ def test_dcg_and_drive_run_ids_are_unchanged(tmp_path: Path) -> None:
     toy = toy_workspace(tmp_path)
     config = preset_config("demo", **DCG_TINY)
     dcg = train_dcg(toy.ws, embeddings=toy.embeddings, concepts=toy.concepts, config=config)
-    assert dcg.run_id == "69dd070136b3dbe2"
+    assert dcg.run_id == "61220a7d28af046a"
     drive = train_drive(toy.ws, from_run=dcg.run_id, config=drive_config("demo", **DRIVE_TINY))
-    assert drive.run_id == "13c645aff33ed388"
+    assert drive.run_id == "392a106fb1c675ed"

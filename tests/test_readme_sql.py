@@ -41,7 +41,7 @@ def evaluated(tmp_path_factory) -> tuple[Workspace, str]:
     root = tmp_path_factory.mktemp("readme") / "workspace"
     shutil.copytree(toy.ws.root, root)
     ws = Workspace(root)
-    grid = EvalGrid(p3_draws=2, ks=(K,))
+    grid = EvalGrid(p3_draws=2, ks=(K,), p3_scope="head")
     for run in (toy.dcg, toy.drive):
         evaluate_run(ws, run, grid=grid)
     (dataset,) = [m.id for m in ws.manifests("dataset")]

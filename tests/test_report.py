@@ -15,8 +15,9 @@ from pipeline.cli import app
 from pipeline.core.errors import NotFoundError
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
-from pipeline.results.report import ablation_label, build_report
+from pipeline.results.report import CONTROL_ROW, ROW_A, ablation_label, build_report
 from pipeline.results.report.plots import styles
+from pipeline.results.report.tables import Condition
 from tests.factories.results import DCG, DRIVE, write_sample
 
 runner = CliRunner()
@@ -47,9 +48,30 @@ def test_table1_has_conditions_down_models_across_with_units(tmp_path):
     legend = report.table1.split("\n\n")[-1]
     assert "V_10: top-10 concept overlap" in legend and "over P3's 2 seeded draws" in legend
     assert "–: not evaluated" in legend and "a-MAE (deg): mean" not in legend  # unused: no line
+    assert "PGD columns: embedding space, l2 step, l2 eps 0.08 (the evaluation attack)" in legend
+    assert "around each frame's image embedding" in legend and "CLIP's image and text" in legend
     _, *t2_rows = _rows(report.table2)
-    assert [r[0] for r in t2_rows] == ["A", "A+Ci+Si", "A+Co+So", "all"]
-    assert t2_rows[-1][1:] == ["3.600", "6.300", "0.800"] and t2_rows[0][1:] == ["–"] * 3
+    assert [r[0] for r in t2_rows] == [ROW_A, CONTROL_ROW, "A+Ci+Si", "A+Co+So", "all"]
+    assert t2_rows[-1][1:] == ["3.600", "6.300", "0.800"] and t2_rows[1][1:] == ["–"] * 3
+    # the paper's row A is the DCG baseline: its cells are DCG's Table 1 cells at P1 0.08
+    assert t2_rows[0][1:] == rows[2][1:4]
+    assert "A: L_init only, i.e. the DCG baseline" in report.table2
+
+
+def test_protocol_section_in_markdown_and_page(tmp_path):
+    ws = Workspace(tmp_path / "ws")
+    write_sample(ws)
+    report = build_report(ws)
+    for text in ((report.path / "report.md").read_text(), report.page.read_text()):
+        protocol = text.split("Protocol", 1)[1]
+        assert "training PGD: pixel space, paper step, linf eps 0.08" in protocol
+        assert "Ci/Si on cos (bottleneck logit)" in protocol and "P3 scope model" in protocol
+        assert "epoch 1 0.5 → 0.75, epoch 2 0.25 → 0.5" in protocol
+        assert "telemetry previous" in protocol
+    assert "## Protocol" in (report.path / "report.md").read_text()
+    assert '<h2 id="protocol">Protocol</h2>' in report.page.read_text()
+    assert "PGD columns: embedding space" in (report.path / "table1.md").read_text()
+    assert "PGD columns: embedding space" in report.page.read_text()
 
 
 def test_table_copies_md_csv_latex_and_untrained_note(tmp_path):
@@ -126,7 +148,12 @@ def test_report_of_a_split_without_metrics(tmp_path):
 
 
 def test_ablation_labels():
-    assert ablation_label("") == "A"
+    assert ablation_label("") == "control"
     assert ablation_label("ci,si") == "A+Ci+Si"
     assert ablation_label("ci,si,co,so") == "all"
     assert ablation_label("so") == "A+So"
+
+
+def test_p2_columns_say_transfer_or_retrain():
+    assert Condition(res.P2, 0.1).label == "P2 transfer rate=0.1"
+    assert Condition(res.P2_RETRAIN, 0.1).label == "P2 retrain rate=0.1"

@@ -40,7 +40,8 @@ from training.evaluate.grid import EvalGrid
 from training.evaluate.stage import evaluate
 
 K = 3
-GRID = EvalGrid(p1=(0.08,), p2=(), p3=(0.01,), p3_draws=2, ks=(K,))
+# P3 scope head: the evaluation toy's caches come from no loadable CLIP (see FAST there)
+GRID = EvalGrid(p1=(0.08,), p2=(), p3=(0.01,), p3_draws=2, ks=(K,), p3_scope="head")
 runner = CliRunner()
 
 

@@ -22,7 +22,7 @@ from pipeline.core.workspace import STAGING, Workspace, artifact_id, write_json_
 from pipeline.results.tables import RUN_CONFIG_FILE, RUN_METRICS_FILE
 
 KIND = "run"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: per-head `bias` columns became mean_error and abs_mean_error
 CONFIG_FILE = RUN_CONFIG_FILE
 METRICS_FILE = RUN_METRICS_FILE
 CHECKPOINT_DIR = "checkpoints"

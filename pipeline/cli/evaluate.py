@@ -86,7 +86,8 @@ def evaluate_command(
     p2: str | None = typer.Option(
         None,
         help=f"P2 synonym rates, {LEVELS}: {_tuple(DEFAULT_P2)}); 'retrain' or 'retrain:RATES' "
-        "trains a fresh DCG per perturbed set instead of swapping its text embeddings in.",
+        "trains a fresh DCG per perturbed set (a DRIVE run: then DRIVE from it) instead of "
+        "swapping its text embeddings in (the report's 'transfer').",
         rich_help_panel=GRID,
     ),
     p3: str | None = typer.Option(
@@ -94,6 +95,12 @@ def evaluate_command(
     ),
     p3_draws: int = typer.Option(
         GRID_DEFAULTS.p3_draws, help="Seeded draws per P3 sigma.", rich_help_panel=GRID
+    ),
+    p3_scope: str = typer.Option(
+        GRID_DEFAULTS.p3_scope,
+        help="P3 perturbs the whole model, CLIP's towers included, re-encoding frames and "
+        "statements (model, the paper's) or only the run's own parameters (head).",
+        rich_help_panel=GRID,
     ),
     pgd: bool = typer.Option(
         GRID_DEFAULTS.pgd,
@@ -142,6 +149,7 @@ def evaluate_command(
         **_p2(p2),
         "p3": _levels(p3, "--p3"),
         "p3_draws": p3_draws,
+        "p3_scope": p3_scope,
         "pgd_eps": pgd_eps,
         "ks": tuple(parse_list(k, int, "--k")),
     }

@@ -26,7 +26,14 @@ from pipeline.cli.common import (
     workspace_of,
 )
 from training.dcg.config import ATTENTION, DCG_OPTIM, PRESETS, TASKS, TELEMETRY, DCGConfig
-from training.drive.config import DIVERGENCES, DRIVE_OPTIM, INITS, SPACES, DriveConfig
+from training.drive.config import (
+    CONCEPT_SCALES,
+    DIVERGENCES,
+    DRIVE_OPTIM,
+    INITS,
+    SPACES,
+    DriveConfig,
+)
 from training.settings import RUN_DEFAULTS, RUN_FIELDS, STAGES
 
 if TYPE_CHECKING:
@@ -65,11 +72,13 @@ def print_run(result: RunResult) -> None:
         highlight=False,
     )
     out_console.print(f"best epoch {result.best_epoch} of {result.epochs}", highlight=False)
-    out_console.print("validation      model MAE   train-mean MAE   RMSE     bias", highlight=False)
+    out_console.print(
+        "validation      model MAE   train-mean MAE   RMSE   mean error", highlight=False
+    )
     for name, row in result.summary.items():
         out_console.print(
             f"{name:<14} {row['val_mae']:>10.3f} {row['baseline_mae']:>16.3f} "
-            f"{row['val_rmse']:>8.3f} {row['val_bias']:>8.3f}",
+            f"{row['val_rmse']:>8.3f} {row['val_mean_error']:>10.3f}",
             highlight=False,
         )
 
@@ -166,6 +175,11 @@ def train_command(
     lambda_co: float = _opt(DRIVE.lambda_co, "Weight of Co.", DRIVE_PANEL),
     lambda_so: float = _opt(DRIVE.lambda_so, "Weight of So.", DRIVE_PANEL),
     divergence: Literal[DIVERGENCES] = _opt(DRIVE.divergence, "Co/So divergence.", DRIVE_PANEL),
+    concept_scale: Literal[CONCEPT_SCALES] = _opt(
+        DRIVE.concept_scale,
+        "Ci/Si on the paper's cos(image, statement) (cos) or DCG's 100 x cos (logit).",
+        DRIVE_PANEL,
+    ),
     adapter_hidden: int = _opt(DRIVE.adapter_hidden, "Adapter width (0: none).", DRIVE_PANEL),
     finetune_clip: bool = _opt(
         DRIVE.finetune_clip,
@@ -176,9 +190,16 @@ def train_command(
     pgd_steps: int = _opt(DRIVE.pgd_steps, "PGD steps.", PGD_PANEL),
     pgd_alpha: float = _opt(DRIVE.pgd_alpha, "PGD step size.", PGD_PANEL),
     pgd_eps: float = _opt(DRIVE.pgd_eps, "PGD ball radius.", PGD_PANEL),
-    pgd_space: Literal[SPACES] = _opt(DRIVE.pgd_space, "Where PGD perturbs.", PGD_PANEL),
+    pgd_space: Literal[SPACES] = _opt(
+        DRIVE.pgd_space, "pixel (the paper's) | embedding (demo, CPU runs).", PGD_PANEL
+    ),
     pgd_norm: str | None = _opt(DRIVE.pgd_norm, "l2 | linf (default by space).", PGD_PANEL),
     pgd_init: Literal[INITS] = _opt(DRIVE.pgd_init, "PGD start.", PGD_PANEL),
+    pgd_step: str | None = _opt(
+        DRIVE.pgd_step,
+        "paper (one perturbation per batch, raw gradient) | sign | l2 (default by norm).",
+        PGD_PANEL,
+    ),
     name: str | None = _opt(
         None, "Alias for the run (all: DRIVE's gets NAME-drive).", OUTPUT_PANEL
     ),

@@ -85,7 +85,7 @@ class EmbedderSetup:
 
     source: ClipSource
     device: str
-    workspace: Path
+    workspace: Path | None  # None only with a model, which then never leaves this process
     workers: int | None
     model: ClipModel | None = field(default=None, repr=False)
 

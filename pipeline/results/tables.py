@@ -34,7 +34,9 @@ from pipeline.core.workspace import LOCKS, Workspace, atomic_path, file_lock, re
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 2
+# 2: `bias` became mean_error (signed) and abs_mean_error; 3: names that do not clash across
+# joined tables (runs.train_task, runs.eval_split, metrics.head, predictions.head).
+SCHEMA_VERSION = 3
 RESULTS_DIR = "results"
 VERSION_KEY = b"pipeline.results.schema_version"
 KEY_SEPARATOR = "\x1f"
@@ -52,7 +54,7 @@ PGD = "pgd"
 PERTURBATIONS = (CLEAN, P1, P2, P2_RETRAIN, P3, PGD)
 # Values of the `head` and `metric` columns of `metrics`.
 CONCEPTS_TASK = "concepts"
-REGRESSION_METRICS = ("mae", "bias", "mean_error", "rmse")
+REGRESSION_METRICS = ("mae", "mean_error", "abs_mean_error", "rmse")
 OVERLAP = "overlap"
 TEACHER_OVERLAP = "teacher_overlap"
 
@@ -83,6 +85,7 @@ RUNS_SCHEMA = pa.schema(
         pa.field("seed", pa.int64()),
         pa.field("preset", pa.string()),
         pa.field("hyperparameters", pa.string()),
+        pa.field("protocol", pa.string()),
         pa.field("best_epoch", pa.int32()),
         pa.field("epochs", pa.int32()),
         pa.field("train_seconds", pa.float64()),

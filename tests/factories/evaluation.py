@@ -1,7 +1,8 @@
 """The evaluation toy: the toy workspace plus what the evaluation grid reads, built once per
 session: an image cache with noisy variants at the paper's P1 sigmas, three synonym
 perturbations of the concept set (5, 10, 15 %) with text embeddings, a tiny DCG run and a DRIVE
-run fine-tuned from it. Tests copy it (`eval_toy().ws`), so each starts without results."""
+run fine-tuned from it. Tests copy it (`eval_toy().ws`), so each starts without results.
+FAST is the small grid they evaluate it with (P3 scope head: the toy has no loadable CLIP)."""
 
 from __future__ import annotations
 
@@ -21,11 +22,14 @@ from training.dcg.config import preset_config
 from training.dcg.train import train_dcg
 from training.drive.config import drive_config
 from training.drive.train import train_drive
-from training.evaluate.grid import DEFAULT_P1, DEFAULT_P2
+from training.evaluate.grid import DEFAULT_P1, DEFAULT_P2, EvalGrid
 
 SMALL = {"train": 4, "validation": 2, "test": 2}
 STEPS = 20
 K = 3
+# The toy caches are not made by a loadable CLIP: P3 perturbs the run's own parameters here
+# (test_p3_clip covers the paper's scope with the tiny CLIP).
+FAST = EvalGrid(p3_draws=2, ks=(K, 5), p3_scope="head")
 
 
 @dataclass(frozen=True)

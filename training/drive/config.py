@@ -23,12 +23,18 @@ LOSS_NAMES = ("ci", "si", "co", "so")
 # The terms that compare a clean input with a perturbed one (the only ones PGD can move).
 PERTURBED = ("si", "so")
 DIVERGENCES = ("l1", "mse")
+# The scale Ci and Si are computed on: the paper's cosine, or DCG's logit-scaled bottleneck.
+COS, LOGIT = "cos", "logit"
+CONCEPT_SCALES = (COS, LOGIT)
 NO_LOSSES = "none"
 LAMBDAS = {"ci": "lambda_ci", "si": "lambda_si", "co": "lambda_co", "so": "lambda_so"}
 SPACES = ("embedding", "pixel")
 NORMS = ("l2", "linf")
 INITS = ("random", "zero")
+PAPER, SIGN, L2 = "paper", "sign", "l2"
+STEPS = (PAPER, SIGN, L2)
 DEFAULT_NORM = {"embedding": "l2", "pixel": "linf"}
+DEFAULT_STEP = {"l2": L2, "linf": SIGN}
 # The paper fine-tunes DRIVE for 40 epochs with the optimiser settings DCG uses.
 DRIVE_OPTIM = OptimConfig(epochs=40)
 
@@ -43,11 +49,17 @@ class PGDConfig:
     space: str = "embedding"
     norm: str | None = None
     init: str = "random"
+    step: str | None = None
 
     @property
     def ball(self) -> str:
         """The norm in use: --pgd-norm, else the space's default (embedding l2, pixel linf)."""
         return self.norm or DEFAULT_NORM[self.space]
+
+    @property
+    def form(self) -> str:
+        """The step form in use: --pgd-step, else the ball's (l2: l2, linf: sign)."""
+        return self.step or DEFAULT_STEP[self.ball]
 
     def validate(self) -> PGDConfig:
         """Raise a UsageError naming the option when the attack is ill-posed; return self."""
@@ -57,6 +69,7 @@ class PGDConfig:
             raise UsageError(f"--pgd-norm must be l2 or linf, not {self.norm!r}")
         if self.init not in INITS:
             raise UsageError(f"--pgd-init must be random or zero, not {self.init!r}")
+        self._check_step()
         if not (self.eps > 0 and math.isfinite(self.eps)):
             raise UsageError(f"--pgd-eps must be > 0, not {self.eps}")
         if not self.alpha > 0:
@@ -69,6 +82,23 @@ class PGDConfig:
         if self.steps < 0:
             raise UsageError(f"--pgd-steps must be >= 0, not {self.steps}")
         return self
+
+    def _check_step(self) -> None:
+        """Refuse a step form that does not fit the ball."""
+        if self.step is not None and self.step not in STEPS:
+            raise UsageError(f"--pgd-step must be paper, sign or l2, not {self.step!r}")
+        if self.norm is not None and self.norm not in NORMS:
+            return  # validate names the bad norm
+        if self.form == SIGN and self.ball != "linf":
+            raise UsageError("--pgd-step sign is the L-inf step; use it with --pgd-norm linf")
+        if self.form == L2 and self.ball != "l2":
+            raise UsageError("--pgd-step l2 is the L2 step; use it with --pgd-norm l2")
+        if self.form == PAPER and self.space == "pixel" and self.ball == "l2":
+            raise UsageError(
+                "--pgd-step paper with --pgd-norm l2 in pixel space makes no sense: one shared "
+                "perturbation of L2 radius eps over a whole frame is ~eps/400 per pixel; use "
+                "--pgd-norm linf"
+            )
 
 
 def parse_losses(text: str | tuple[str, ...] | list[str]) -> tuple[str, ...]:
@@ -95,14 +125,17 @@ class DriveConfig:
     k1: int = 10
     k2: int = 10
     divergence: str = "l1"
+    concept_scale: str = COS
     adapter_hidden: int = 128
     finetune_clip: bool = False
     pgd_steps: int = 5
     pgd_alpha: float = 1e-3
     pgd_eps: float = 0.08
-    pgd_space: str = "embedding"
+    # The paper perturbs the images, with its own step (one raw-gradient perturbation per batch).
+    pgd_space: str = "pixel"
     pgd_norm: str | None = None
     pgd_init: str = "random"
+    pgd_step: str | None = PAPER
     optim: OptimConfig = DRIVE_OPTIM
 
     @property
@@ -114,6 +147,7 @@ class DriveConfig:
             self.pgd_space,
             self.pgd_norm,
             self.pgd_init,
+            self.pgd_step,
         )
 
     def weight(self, term: str) -> float:
@@ -129,6 +163,7 @@ class DriveConfig:
         params = without_runtime(flat_settings(self))
         params["losses"] = list(self.losses)
         params["pgd_norm"] = self.pgd.ball
+        params["pgd_step"] = self.pgd.form
         return params
 
     def validate(self, concepts: int | None = None) -> DriveConfig:
@@ -139,6 +174,10 @@ class DriveConfig:
             (
                 self.divergence in DIVERGENCES,
                 f"--divergence must be l1 or mse, not {self.divergence!r}",
+            ),
+            (
+                self.concept_scale in CONCEPT_SCALES,
+                f"--concept-scale must be cos or logit, not {self.concept_scale!r}",
             ),
             (min(self.k1, self.k2) >= 1, f"--k1 and --k2 must be >= 1, not {self.k1}, {self.k2}"),
             (all(self.weight(t) >= 0 for t in LOSS_NAMES), "the lambdas must be >= 0"),
@@ -162,7 +201,13 @@ class DriveConfig:
 
 PRESETS: dict[str, DriveConfig] = {
     "paper": DriveConfig(),
-    "demo": DriveConfig(adapter_hidden=64, optim=OptimConfig(epochs=3, lr=3e-4)),
+    # Embedding space (no CLIP in the loop: fast on CPU) with per-frame normalised L2 steps.
+    "demo": DriveConfig(
+        adapter_hidden=64,
+        pgd_space="embedding",
+        pgd_step=None,
+        optim=OptimConfig(epochs=3, lr=3e-4),
+    ),
 }
 
 

@@ -12,6 +12,9 @@ from dataclasses import dataclass, replace
 from pipeline.core.errors import UsageError
 from pipeline.results import tables as res
 
+# P3's scope: the whole model with CLIP's towers (the paper's), or the run's own parameters.
+P3_MODEL, P3_HEAD = "model", "head"
+P3_SCOPES = (P3_MODEL, P3_HEAD)
 DEFAULT_P1 = (0.03, 0.08, 0.10)
 DEFAULT_P2 = (0.05, 0.10, 0.15)
 DEFAULT_P3 = (0.01, 0.02, 0.03)
@@ -46,7 +49,8 @@ def check_levels(perturbation: str, levels: Sequence[float]) -> tuple[float, ...
 
 @dataclass(frozen=True)
 class EvalGrid:
-    """The perturbation levels to evaluate (empty: skip that perturbation) and the top-k sizes."""
+    """The perturbation levels to evaluate (empty: skip that perturbation), the top-k sizes, and
+    how P2 (swap or retrain) and P3 (scope model: CLIP too, or head) run."""
 
     p1: tuple[float, ...] = DEFAULT_P1
     p2: tuple[float, ...] = DEFAULT_P2
@@ -57,11 +61,13 @@ class EvalGrid:
     ks: tuple[int, ...] = DEFAULT_K
     seed: int = 0
     p2_mode: str = P2_SWAP
+    p3_scope: str = P3_MODEL
 
     def validate(self) -> EvalGrid:
         """Levels in range, at least one draw and one k; returns the grid with sorted levels."""
         if self.p2_mode not in P2_MODES:
             raise UsageError(f"--p2 mode {self.p2_mode!r}: must be one of {', '.join(P2_MODES)}")
+        check_scope(self.p3_scope)
         if self.p3 and self.p3_draws < 1:
             raise UsageError(f"--p3-draws {self.p3_draws}: must be at least 1")
         if not self.ks or min(self.ks) < 1:
@@ -90,3 +96,10 @@ class Condition:
     @property
     def name(self) -> str:
         return res.condition_name(self.perturbation, self.level, self.draw)
+
+
+def check_scope(scope: str) -> str:
+    """The scope itself, or a UsageError naming --p3-scope."""
+    if scope not in P3_SCOPES:
+        raise UsageError(f"--p3-scope must be model or head, not {scope!r}")
+    return scope

@@ -5,7 +5,8 @@
   run's concept set, found by its `parent` and `rate` in the concept registry.
 - P3 adds N(0, sigma^2) to every trained parameter (buffers such as the concept text
   embeddings, CLIP's logit scale and the signal statistics are not trained and stay put), one
-  seeded draw at a time.
+  seeded draw at a time, each parameter's noise seeded by its name; with scope `model` CLIP's
+  towers are perturbed too and the inputs re-encoded (training.evaluate.p3).
 - PGD attacks the evaluated model in embedding space with DRIVE's own attack
   (training.drive.objective.attack over training.drive.pgd): it maximises Si + So, the change
   of the top-k concepts and of the outputs between x and x + delta, within an L2 ball of radius
@@ -15,8 +16,6 @@
 
 from __future__ import annotations
 
-import copy
-import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import replace
@@ -32,11 +31,14 @@ from training.data import SplitData, batches
 from training.drive.config import PERTURBED, DriveConfig
 from training.drive.objective import attack
 from training.drive.views import EmbeddingView
+from training.evaluate.p3 import draw_seed, noisy_copy
 from training.model import DCGModel
 
 EMBEDDING = "embedding"
 # The training attack's settings an evaluation attack keeps (eps and norm: embedding space only).
-PGD_FIELDS = ("pgd_steps", "pgd_alpha", "pgd_init", "divergence")
+PGD_FIELDS = ("pgd_steps", "pgd_alpha", "pgd_init", "divergence", "concept_scale")
+# The ones kept only from an embedding-space training attack.
+EMBEDDING_FIELDS = ("pgd_eps", "pgd_norm", "pgd_step")
 
 
 def perturbed_sets(ws: Workspace, base: str, rates: Sequence[float]) -> dict[float, str]:
@@ -61,33 +63,26 @@ def perturbed_sets(ws: Workspace, base: str, rates: Sequence[float]) -> dict[flo
     return found
 
 
-def _seed(*parts: object) -> int:
-    text = "|".join(map(str, parts))
-    return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "little") >> 1
-
-
 def with_parameter_noise(model: DCGModel, sigma: float, seed: int, draw: int) -> DCGModel:
-    """A copy of the model with N(0, sigma^2) added to every parameter (P3), seeded per draw."""
-    noisy = copy.deepcopy(model).eval()
-    generator = torch.Generator().manual_seed(_seed("p3", seed, f"{sigma:g}", draw))
-    with torch.no_grad():
-        for _, param in sorted(noisy.named_parameters()):
-            noise = torch.randn(param.shape, generator=generator) * sigma
-            param.add_(noise.to(param.device, param.dtype))
-    return noisy
+    """A copy of the model with N(0, sigma^2) added to every parameter (P3), seeded per draw
+    and per parameter name (training.evaluate.p3)."""
+    return noisy_copy(model, sigma, draw_seed(seed, sigma, draw))
 
 
 def attack_config(saved: dict, eps: float | None, k: int) -> DriveConfig:
-    """The PGD a run is attacked with: its own training attack's steps, step size, start and
-    divergence (DCG: DRIVE's defaults), in embedding space, at eps (default: the run's eps
-    when it trained in embedding space, else 0.08), with Si's top-k size k."""
+    """The PGD a run is attacked with: its own training attack's steps, step size, start,
+    divergence and concept scale (DCG: DRIVE's defaults), in embedding space, at eps (default:
+    the run's eps, norm and step form when it trained in embedding space, else 0.08 with
+    per-frame L2 steps), with Si's top-k size k."""
     drive = saved.get("drive") or {}
     chosen = {name: drive[name] for name in PGD_FIELDS if name in drive}
     if drive.get("pgd_space", EMBEDDING) == EMBEDDING:
-        chosen.update({name: drive[name] for name in ("pgd_eps", "pgd_norm") if name in drive})
+        chosen.update({name: drive[name] for name in EMBEDDING_FIELDS if name in drive})
     if eps is not None:
         chosen["pgd_eps"] = eps
-    return replace(DriveConfig(), **chosen, pgd_space=EMBEDDING, k1=k, k2=k).validate()
+    # embedding space with per-frame steps unless the run's own embedding-space attack says else
+    base = replace(DriveConfig(), pgd_space=EMBEDDING, pgd_step=None)
+    return replace(base, **chosen, pgd_space=EMBEDDING, k1=k, k2=k).validate()
 
 
 def adversarial_images(

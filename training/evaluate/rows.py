@@ -16,7 +16,8 @@ from pipeline.results import tables as res
 from training import runs as run_layout
 from training.evaluate.grid import Condition
 from training.evaluate.metrics import error_metrics, mean_overlap, topk_indices
-from training.evaluate.scoring import LoadedRun, Scored
+from training.evaluate.protocol import protocol_json, run_protocol
+from training.evaluate.scoring import Evaluator, Scored
 
 LOSS_ORDER = ("ci", "si", "co", "so")
 
@@ -143,8 +144,9 @@ def _train_seconds(run_dir) -> float | None:
     )
 
 
-def run_row(ws: Workspace, run: LoadedRun, split: str, seconds: float) -> dict:
-    """The runs-table row of an evaluated run: inputs, settings, timings."""
+def run_row(ws: Workspace, evaluator: Evaluator, seconds: float) -> dict:
+    """The runs-table row of an evaluated run: inputs, settings, protocol, timings."""
+    run, split = evaluator.run, evaluator.split
     saved, inputs = run.saved, run.trained.inputs
     config = saved.get("config", {})
     extra = ws.manifest(run_layout.KIND, run.ref.id).extra
@@ -163,6 +165,14 @@ def run_row(ws: Workspace, run: LoadedRun, split: str, seconds: float) -> dict:
         "seed": config.get("seed"),
         "preset": saved.get("preset") or config.get("preset"),
         "hyperparameters": json.dumps(config, sort_keys=True),
+        "protocol": protocol_json(
+            run_protocol(
+                saved,
+                extra,
+                p3_scope=evaluator.grid.p3_scope if evaluator.grid.p3 else None,
+                attack=evaluator.attack,
+            )
+        ),
         "best_epoch": extra.get("best_epoch"),
         "epochs": extra.get("epochs"),
         "train_seconds": _train_seconds(run.ref.path),

@@ -11,23 +11,26 @@ import torch
 
 from concept_sets.layout import KIND as CONCEPTS_KIND
 from pipeline.core.distribute import Distributor, LocalDistributor
-from pipeline.core.errors import NotFoundError, UsageError
+from pipeline.core.errors import InputDataError, NotFoundError, PipelineError
 from pipeline.core.workspace import Workspace
 from pipeline.embed import readers
 from pipeline.results import tables as res
 from training import runs as run_layout
 from training.data import SplitData
-from training.dcg.config import config_from_dict
 from training.dcg.train import TrainedModel, load_data, load_trained, read_saved
-from training.evaluate import tasks
-from training.evaluate.grid import P2_RETRAIN, Condition, EvalGrid
+from training.drive.tuned_clip import tuned_clip
+from training.drive.views import load_view_clip
+from training.evaluate.grid import P2_RETRAIN, P3_MODEL, Condition, EvalGrid
 from training.evaluate.metrics import check_k
+from training.evaluate.p2_retrain import retrain
+from training.evaluate.p3 import draw_seed, noisy_images, noisy_text
 from training.evaluate.perturbations import (
     adversarial_images,
     attack_config,
     perturbed_sets,
     with_parameter_noise,
 )
+from training.evaluate.reencode import tuned_split
 from training.inputs import text_embeddings
 from training.predict import Predictions, predict
 
@@ -137,29 +140,54 @@ class Evaluator:
         self.clean = load_data(ws, self.inputs, split, self.max_steps)
         self.noisy = {s: load_data(ws, self.inputs, split, self.max_steps, s) for s in grid.p1}
         self.attack = attack_config(run.saved, grid.pgd_eps, grid.ks[0]) if grid.pgd else None
+        device = str(self.model.g.text.device)
+        self._own_inputs(ws, run, device)
+        self.clip = None
+        if grid.p3 and grid.p3_scope == P3_MODEL:
+            self.clip = self.tuned or _p3_clip(ws, self.inputs, device)
 
-    def _retrained(self, ws: Workspace, run: LoadedRun) -> dict[float, torch.nn.Module]:
-        """A fresh DCG per perturbed set, same data, config and seed (`--p2 retrain`)."""
-        stage = run.saved.get("stage")
-        if stage != "dcg":
-            raise UsageError(
-                f"--p2 retrain compares DCG models; run {run.ref.id} is a {stage} run "
-                "(use the default swap mode for it)"
-            )
-        config = config_from_dict(run.saved["config"])
-        device = self.model.g.text.device
-        rates = {set_id: rate for rate, set_id in self.p2_sets.items()}
-        models = {}
+    def _own_inputs(self, ws: Workspace, run: LoadedRun, device: str) -> None:
+        """The embeddings the run itself reads: the cached ones, or for a --finetune-clip run
+        the split (clean and every P1 sigma) re-encoded with its own image tower."""
+        self.own_clean, self.own_noisy = self.clean, self.noisy
+        self.tuned = tuned_clip(ws, self.inputs, run.trained.checkpoint, device)
+        self.tag = None
+        if self.tuned is None:
+            return
+        self.tag = f"{run.ref.id}@{run.trained.checkpoint.get('epoch')}"
+        arrays = tuned_split(
+            ws, self.inputs, self.tuned, tag=self.tag, split=self.split, sigmas=self.grid.p1
+        )
+        self.own_clean = replace(self.clean, images=arrays[None])
+        self.own_noisy = {s: replace(self.noisy[s], images=arrays[s]) for s in self.grid.p1}
 
-        def trained(found: tuple[str, str]) -> None:
-            set_id, run_id = found
-            log.info("P2 retrain at rate %g: DCG run %s on set %s", rates[set_id], run_id, set_id)
-            models[rates[set_id]] = load_trained(ws, run_id, device=str(device)).model
+    def _p3(self, condition: Condition) -> tuple[torch.nn.Module, SplitData]:
+        """The noisy model and the split it sees: with scope `model` CLIP is perturbed too, so
+        the frames and the concept statements are re-encoded with the noisy CLIP."""
+        seed = draw_seed(self.grid.seed, condition.level, condition.draw)
+        model = with_parameter_noise(self.model, condition.level, self.grid.seed, condition.draw)
+        if self.clip is None:
+            return model, self.own_clean
+        args = (self.ws, self.inputs, self.clip)
+        images = noisy_images(*args, self.split, condition.level, seed, tag=self.tag)
+        model.g.set_concepts(noisy_text(*args, condition.level, seed).to(model.g.text.device))
+        return model, replace(self.own_clean, images=images)
 
-        inputs = (ws.root, self.inputs.dataset, self.inputs.embeddings)
-        jobs = [(*inputs, set_id, config) for set_id in self.p2_sets.values()]
-        self.engine.map(tasks.retrain_dcg, jobs, on_result=trained)
-        return models
+    def _retrained(self, ws: Workspace, run: LoadedRun) -> dict:
+        """`--p2 retrain`: the run's recipe retrained per perturbed set, one engine job a set."""
+        parent = None
+        if run.saved.get("stage") == "drive" and run.teacher is not None:
+            parent = run.teacher.config.to_dict()
+        return retrain(
+            ws,
+            run_id=run.ref.id,
+            saved=run.saved,
+            teacher_config=parent,
+            inputs=self.inputs,
+            sets=self.p2_sets,
+            device=str(self.model.g.text.device),
+            engine=self.engine,
+        )
 
     def conditions(self) -> list[Condition]:
         grid = self.grid
@@ -177,28 +205,43 @@ class Evaluator:
     def score(self, condition: Condition) -> Scored:
         """Predictions and concepts under one condition (and the teacher's on the same input)."""
         teacher = self.run.teacher.model if self.run.teacher else None
-        model, data, concept_set = self.model, self.clean, self.inputs.concepts
+        model, data, concept_set = self.model, self.own_clean, self.inputs.concepts
         teacher_images = self.clean.images
         if condition.perturbation == res.P1:
-            data = self.noisy[condition.level]
-            teacher_images = data.images
+            data = self.own_noisy[condition.level]
+            teacher_images = self.noisy[condition.level].images
         elif condition.perturbation == res.P2:
             model = _with_concepts(self.model, self.p2_text[condition.level])
             teacher = teacher and _with_concepts(teacher, self.p2_text[condition.level])
             concept_set = self.p2_sets[condition.level]
         elif condition.perturbation == res.P2_RETRAIN:
-            model = self.p2_models[condition.level]
+            model = self.p2_models[condition.level].model
+            teacher = self.p2_models[condition.level].teacher
             concept_set = self.p2_sets[condition.level]
         elif condition.perturbation == res.P3:
-            model = with_parameter_noise(
-                self.model, condition.level, self.grid.seed, condition.draw
-            )
+            model, data = self._p3(condition)
         elif condition.perturbation == res.PGD:
             images = adversarial_images(
-                self.model, self.clean, self.attack, seed=self.grid.seed, batch_size=self.batch_size
+                self.model,
+                self.own_clean,
+                self.attack,
+                seed=self.grid.seed,
+                batch_size=self.batch_size,
             )
-            data = replace(self.clean, images=images)
-            teacher_images = images
+            data = replace(self.own_clean, images=images)
+            # the teacher reads its own (cached) embeddings plus the same perturbation
+            teacher_images = self.clean.images + (images - self.own_clean.images)
         predictions = self._predict(model, data)
         teacher_concepts = _concepts(teacher, teacher_images) if teacher is not None else None
         return Scored(condition, predictions, concept_set, teacher_concepts)
+
+
+def _p3_clip(ws: Workspace, inputs, device: str):
+    """The run's CLIP for P3's re-encoding; one that cannot be loaded names --p3-scope head."""
+    try:
+        return load_view_clip(inputs, ws, device, train_tower=False)
+    except PipelineError as error:
+        raise InputDataError(
+            f"P3 perturbs CLIP {inputs.clip} too and re-encodes the frames with it, but it "
+            f"cannot be loaded ({error}); make it available or pass --p3-scope head"
+        ) from error

@@ -157,7 +157,7 @@ def evaluate_run(
         res.replace_rows(ws, "predictions", pa.concat_tables(predictions))
         res.replace_rows(ws, "concept_topk", pa.concat_tables(topk))
         res.replace_rows(ws, "concepts", concept_rows(ws, concept_sets))
-        res.replace_rows(ws, "runs", [run_row(ws, loaded, split, seconds)])
+        res.replace_rows(ws, "runs", [run_row(ws, evaluator, seconds)])
     log.info("evaluated run %s on %s: %d conditions", run_id, split, len(conditions))
     return RunEvaluation(
         run_id,

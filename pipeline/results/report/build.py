@@ -20,6 +20,7 @@ from pipeline.results.report.data import ReportData, run_label
 from pipeline.results.report.frames import LEFT, NEW, FrameCard, browser_conditions, frame_cards
 from pipeline.results.report.page import PageInputs, render_page
 from pipeline.results.report.plots import metric_plots
+from pipeline.results.report.protocol import protocol_lines
 from pipeline.results.report.segments import SEGMENTS, segment_plots
 from pipeline.results.report.tables import Table, table1, table2
 
@@ -120,7 +121,8 @@ def _frames_markdown(cards: list[FrameCard], k: int) -> list[str]:
 
 
 def _markdown(data: ReportData, tables: list[Table], plots, cards, note, k: int) -> str:
-    """report.md: the runs, both tables with legends, the plots and the frames' concepts."""
+    """report.md: the runs, both tables with legends, the protocol, the plots and the frames'
+    concepts."""
     body = [
         f"# Evaluation report ({data.split} split)",
         "",
@@ -132,6 +134,7 @@ def _markdown(data: ReportData, tables: list[Table], plots, cards, note, k: int)
     ]
     for table in tables:
         body += [render.markdown(table), ""]
+    body += ["## Protocol", "", *(f"- {line}" for line in protocol_lines(data.runs)), ""]
     body += ["## Plots", "", *(f"![{p.stem}]({PLOTS_DIR}/{p.name})" for p in plots), ""]
     body += ["## Frames", "", *_frames_markdown(cards, k)]
     return "\n".join(body) + "\n"
@@ -211,6 +214,7 @@ def build_report(
         runs=data.runs,
         untrained_note=UNTRAINED_NOTE if data.clip_untrained else None,
         tables=list(zip(tables, links, strict=True)),
+        protocol=protocol_lines(data.runs),
         plots=[(f"{PLOTS_DIR}/{p.name}", f"{PLOTS_DIR}/{p.stem}.svg") for p in pngs],
         cards=cards,
         conditions=[c.label for c in browser_conditions(data)],

@@ -11,7 +11,9 @@ from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
 
 STAGE_LABELS = {"dcg": "DCG", "drive": "DRIVE"}
-ABLATIONS = {"": "A", "ci,si": "A+Ci+Si", "co,so": "A+Co+So", "ci,si,co,so": "all"}
+ROW_A = "A (L_init only = DCG)"
+CONTROL_ROW = "control: DRIVE's epochs, no losses"
+ABLATIONS = {"": "control", "ci,si": "A+Ci+Si", "co,so": "A+Co+So", "ci,si,co,so": "all"}
 ALL_LOSSES = "ci,si,co,so"
 
 
@@ -60,7 +62,7 @@ def select_runs(runs: list[dict], refs: Sequence[str] | None) -> list[dict]:
 
 
 def ablation_label(losses: str | None) -> str:
-    """A DRIVE loss subset as the paper's Table 2 names it (A = adversarial training alone)."""
+    """A DRIVE loss subset as Table 2 names it (no losses: the continued-training control)."""
     if losses is None:
         return ""
     return ABLATIONS.get(losses, "A+" + "+".join(p.capitalize() for p in losses.split(",")))

@@ -2,7 +2,8 @@
 files beside it, no network fetch), opened with a double click.
 
 Sections: the untrained-CLIP warning (when any run used one), the runs and their recorded
-protocol, Table 1 and Table 2 with their legends, the plots, the frame browser and the segment
+hyperparameters, Table 1 and Table 2 with their legends, the protocol (per run: telemetry,
+concept scale, attacks, P3 scope, attack objective), the plots, the frame browser and the segment
 view. A little plain JavaScript sorts the tables and filters the frame cards; it marks
 `<body data-ready="1">` once it has run, which the browser test reads.
 """
@@ -92,6 +93,7 @@ class PageInputs:
     runs: list[dict]
     untrained_note: str | None
     tables: list[tuple[Table, dict[str, str]]]
+    protocol: list[str]
     plots: list[tuple[str, str]]
     cards: list[FrameCard]
     conditions: list[str]
@@ -115,7 +117,7 @@ def runs_section(runs: list[dict]) -> str:
         cells += "".join(f"<td>{_cell(run.get(field))}</td>" for _, field in RUN_FIELDS[6:])
         rows.append(f"<tr>{cells}</tr>")
     protocol = "".join(
-        f"<details><summary>protocol of {escape(r['run_id'])}</summary><pre>"
+        f"<details><summary>hyperparameters of {escape(r['run_id'])}</summary><pre>"
         f"{escape(json.dumps(json.loads(r['hyperparameters'] or '{}'), indent=2, sort_keys=True))}"
         "</pre></details>"
         for r in runs
@@ -124,6 +126,12 @@ def runs_section(runs: list[dict]) -> str:
         f'<h2 id="runs">Runs</h2><div class="wide"><table class="sortable"><thead><tr>{head}'
         f"</tr></thead><tbody>{''.join(rows)}</tbody></table></div>{protocol}"
     )
+
+
+def protocol_section(lines: list[str]) -> str:
+    """The protocol each run's figures depend on, one list item per run."""
+    items = "".join(f"<li>{escape(line)}</li>" for line in lines)
+    return f'<h2 id="protocol">Protocol</h2><ul class="protocol">{items}</ul>'
 
 
 def table_html(table: Table, links: dict[str, str]) -> str:
@@ -250,6 +258,7 @@ def render_page(inputs: PageInputs) -> str:
             ("runs", "runs"),
             ("table1", "Table 1"),
             ("table2", "Table 2"),
+            ("protocol", "protocol"),
             ("plots", "plots"),
             ("frames", "frames"),
             ("segments", "segments"),
@@ -258,6 +267,7 @@ def render_page(inputs: PageInputs) -> str:
     sections = [
         runs_section(inputs.runs),
         *(table_html(t, links) for t, links in inputs.tables),
+        protocol_section(inputs.protocol),
         f'<h2 id="plots">Plots</h2><div class="plots">{plots}</div>',
         browser_section(inputs),
         segments_section(inputs.segments),

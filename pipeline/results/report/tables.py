@@ -1,7 +1,9 @@
 """Table 1 and Table 2 as data: rows, column groups, metric columns with units, and a legend.
 
-Table 1 has the evaluated conditions down and the models (DCG, DRIVE) across; Table 2 has the
-DRIVE ablations down at P1 sigma 0.08. Each model group has up to five columns: a-MAE (deg),
+Table 1 has the evaluated conditions down and the models (DCG, DRIVE) across, with a line
+saying which attack its PGD columns come from; Table 2 has, at P1 sigma 0.08, the paper's row A
+(L_init only: the DCG itself), a labelled control (DRIVE's extra epochs without its losses) and
+the DRIVE ablations down. Each model group has up to five columns: a-MAE (deg),
 d-MAE (m), the multitask run's angle and distance MAE, and V_k; a column no model fills is
 left out. `render.py` writes a table as Markdown, CSV, LaTeX (booktabs) and HTML.
 """
@@ -11,21 +13,40 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from pipeline.results import tables as res
-from pipeline.results.report.data import ABLATIONS, Figure, ReportData, stage_model
+from pipeline.results.report.data import (
+    ABLATIONS,
+    CONTROL_ROW,
+    ROW_A,
+    Figure,
+    ReportData,
+    stage_model,
+)
+from pipeline.results.report.protocol import p3_legend, pgd_legend, pgd_note
 
 TABLE2_LEVEL = 0.08
 LEVEL_NAMES = {res.P1: "σ", res.P2: "rate", res.P2_RETRAIN: "rate", res.P3: "σ", res.PGD: "ε"}
-PERTURBATION_NAMES = {res.P2_RETRAIN: "P2 retrain"}
+# P2 swap scores the same model with the perturbed set (transfer); retrain is the paper's P2.
+PERTURBATION_NAMES = {res.P2: "P2 transfer", res.P2_RETRAIN: "P2 retrain"}
 A_MAE, D_MAE, AD_ANGLE, AD_DISTANCE, V_K = "a-MAE", "d-MAE", "(a,d) a", "(a,d) d", "V_k"
 METRICS = (A_MAE, D_MAE, AD_ANGLE, AD_DISTANCE, V_K)
 UNITS = {A_MAE: "deg", D_MAE: "m", AD_ANGLE: "deg", AD_DISTANCE: "m", V_K: ""}
-CONDITION_LEGEND = (
-    "Conditions: P1 σ = Gaussian noise of that σ on the frame pixels (in [0, 1]); P2 rate = "
-    "share of concept statements with a word swapped for a WordNet synonym; P2 retrain = the "
-    "same with DCG retrained on the perturbed set; P3 σ = Gaussian noise of that σ on every "
-    "trained parameter; PGD ε = the adversarial attack of DRIVE training within an ε-ball "
-    "around each frame's image embedding."
+ROW_LEGEND = (
+    "A: L_init only, i.e. the DCG baseline itself (the paper's row A; its cells are DCG's "
+    "Table 1 cells); control: DRIVE's fine-tuning epochs with none of its losses, which isolates "
+    "the effect of the extra epochs; Ci, Si: the consistent and stable interpretability losses; "
+    "Co, So: the consistent and stable output losses; all = A+Ci+Si+Co+So."
 )
+
+
+def condition_legend(runs: list[dict]) -> str:
+    """What each condition perturbs; P3's and PGD's wording follows the runs' protocol."""
+    return (
+        "Conditions: P1 σ = Gaussian noise of that σ on the frame pixels (in [0, 1]); P2 "
+        "transfer rate = share of concept statements with a word swapped for a WordNet synonym, "
+        "the same model scored on the perturbed set; P2 retrain = the same with the run retrained "
+        "on the perturbed set (for DRIVE: a fresh DCG, then DRIVE fine-tuned from it); "
+        f"{p3_legend(runs)}; {pgd_legend(runs)}."
+    )
 
 
 @dataclass(frozen=True)
@@ -100,7 +121,7 @@ def model_cells(
     }
 
 
-def legend(table: Table, draws: int) -> list[str]:
+def legend(table: Table, draws: int, runs: list[dict]) -> list[str]:
     """One line per symbol the table uses, so a reader needs nothing else to read it."""
     k = table.k
     lines = {
@@ -118,7 +139,7 @@ def legend(table: Table, draws: int) -> list[str]:
     if table.has_draws:
         used.append(f"a ± b: mean ± sample standard deviation over P3's {draws} seeded draws.")
     used.append("–: not evaluated for this model (or, for V_k on clean frames, no teacher).")
-    used.append(CONDITION_LEGEND)
+    used.append(condition_legend(runs))
     return used
 
 
@@ -156,18 +177,20 @@ def table1(data: ReportData, k: int) -> Table:
         cells,
     )
     table = _prune(table)
-    table.legend = legend(table, _draws(data))
+    table.legend = [pgd_note(data.runs), *legend(table, _draws(data), data.runs)]
     return table
 
 
 def table2(data: ReportData, k: int) -> Table:
-    """The DRIVE ablations at P1 sigma 0.08: variants down, the metrics across."""
+    """The ablation rows at P1 sigma 0.08 (row A is the paper's: the DCG), the metrics across."""
     condition = Condition(res.P1, TABLE2_LEVEL)
-    models = {label: stage_model(data.runs, "drive", key) for key, label in ABLATIONS.items()}
+    models = {ROW_A: stage_model(data.runs, "dcg")}
+    for key, label in ABLATIONS.items():
+        models[CONTROL_ROW if key == "" else label] = stage_model(data.runs, "drive", key)
     cells = [[model_cells(data, m, condition, k)] for m in models.values()]
     table = Table(
         f"Table 2: DRIVE ablation at {condition.label}",
-        "DRIVE losses",
+        "variant",
         list(models),
         [condition.label],
         list(METRICS),
@@ -175,10 +198,5 @@ def table2(data: ReportData, k: int) -> Table:
         cells,
     )
     table = _prune(table)
-    table.legend = [
-        "A: DRIVE's adversarial (PGD) fine-tuning alone; Ci, Si: the consistent and stable "
-        "interpretability losses; Co, So: the consistent and stable output losses; all = "
-        "A+Ci+Si+Co+So.",
-        *legend(table, _draws(data)),
-    ]
+    table.legend = [ROW_LEGEND, *legend(table, _draws(data), data.runs)]
     return table
