@@ -153,7 +153,7 @@ def test_embed_on_ray_gives_byte_identical_arrays(ray_instance, tmp_path, monkey
 
 def _figures(ws: Workspace) -> list[tuple]:
     rows = pq.read_table(res.table_path(ws, "metrics")).to_pylist()
-    keys = ("run_id", "perturbation", "level", "draw", "task", "metric", "k", "value", "n")
+    keys = ("run_id", "perturbation", "level", "draw", "head", "metric", "k", "value", "n")
     return sorted(tuple(r[k] for k in keys) for r in rows)
 
 

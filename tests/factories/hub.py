@@ -240,22 +240,28 @@ class _Handler(BaseHTTPRequestHandler):
 
 
 @contextlib.contextmanager
-def serve_hub(branches: dict[str, dict[str, bytes]], repo_id: str = REPO_ID) -> Iterator[FakeHub]:
-    """Run a FakeHub on 127.0.0.1 (a free port) for the duration of the block."""
-    hub = FakeHub(repo_id=repo_id, branches=branches)
-    handler = type("Handler", (_Handler,), {"hub": hub})
+def serve_on_loopback(handler: type[BaseHTTPRequestHandler]) -> Iterator[str]:
+    """Serve a request handler on 127.0.0.1 (a free port) for the block; yields its endpoint."""
     server = ThreadingHTTPServer(("127.0.0.1", 0), handler)
     server.daemon_threads = True
     server.block_on_close = False
-    hub.endpoint = f"http://127.0.0.1:{server.server_address[1]}"
     thread = threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True)
     thread.start()
     try:
-        yield hub
+        yield f"http://127.0.0.1:{server.server_address[1]}"
     finally:
         server.shutdown()
         server.server_close()
         thread.join()
+
+
+@contextlib.contextmanager
+def serve_hub(branches: dict[str, dict[str, bytes]], repo_id: str = REPO_ID) -> Iterator[FakeHub]:
+    """Run a FakeHub on 127.0.0.1 (a free port) for the duration of the block."""
+    hub = FakeHub(repo_id=repo_id, branches=branches)
+    with serve_on_loopback(type("Handler", (_Handler,), {"hub": hub})) as endpoint:
+        hub.endpoint = endpoint
+        yield hub
 
 
 def closed_endpoint() -> str:

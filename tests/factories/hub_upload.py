@@ -19,15 +19,14 @@ import base64
 import contextlib
 import hashlib
 import json
-import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from http.server import BaseHTTPRequestHandler
 from urllib.parse import unquote, urlsplit
 
 import yaml
 
-from tests.factories.hub import git_blob_id
+from tests.factories.hub import git_blob_id, serve_on_loopback
 
 TOKEN = "hf_fake_token_for_tests"
 
@@ -159,15 +158,6 @@ class _Handler(BaseHTTPRequestHandler):
 def serve_upload_hub() -> Iterator[UploadHub]:
     """Run an UploadHub on 127.0.0.1 (a free port) for the duration of the block."""
     hub = UploadHub()
-    handler = type("Handler", (_Handler,), {"hub": hub})
-    server = ThreadingHTTPServer(("127.0.0.1", 0), handler)
-    server.daemon_threads = True
-    hub.endpoint = f"http://127.0.0.1:{server.server_address[1]}"
-    thread = threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True)
-    thread.start()
-    try:
+    with serve_on_loopback(type("Handler", (_Handler,), {"hub": hub})) as endpoint:
+        hub.endpoint = endpoint
         yield hub
-    finally:
-        server.shutdown()
-        server.server_close()
-        thread.join()
