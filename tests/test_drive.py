@@ -281,7 +281,7 @@ def test_cli_drive_stage_and_bad_input(ws: Workspace, teacher: str) -> None:
         (["--pgd-alpha", "0.5"], "larger than --pgd-eps"),
         (["--losses", "ci,xx"], "'xx' is not one of"),
         (["--pgd-step", "adam"], "--pgd-step must be paper, sign or l2"),
-        (["--concept-scale", "prob"], "--concept-scale must be cos or logit"),
+        (["--concept-scale", "prob"], "'prob' is not one of"),  # a typed choice
         (["--from", "nope"], "no run 'nope'"),
     ]:
         result = _cli(ws, "--stage", "drive", "--from", teacher, *tiny, *bad)
