@@ -98,11 +98,22 @@ def render_card(dataset_dir: Path, info: dict) -> str:
             f"| {s} | {splits[s]['segments']} | {splits[s]['frames']} |" for s in present
         ),
         "rejected": sum(rejects.values()),
-        "reject_summary": ", ".join(f"{k}: {v}" for k, v in sorted(rejects.items())) or "none",
+        "reject_summary": _reject_summary(rejects, info.get("read_errors", [])),
         "data_dir": str(dataset_dir),
         **config,
     }
     return Template(TEMPLATE.read_text()).substitute(values)
+
+
+def _reject_summary(rejects: dict[str, int], read_errors: list[str]) -> str:
+    """Counts per reason, and a warning when some segments could not even be read."""
+    text = ", ".join(f"{k}: {v}" for k, v in sorted(rejects.items())) or "none"
+    if read_errors:
+        text += (
+            f" ({len(read_errors)} of them unreadable bytes: bad CRC, truncated member or I/O "
+            "error; the source copy is damaged)"
+        )
+    return text
 
 
 def config_dict(config: object) -> dict:

@@ -74,9 +74,15 @@ def decode_selected(
                     keep(frame, decoded)
                 last = frame
                 decoded += 1
-    except (av.FFmpegError, OSError, ValueError, IndexError, zipfile.BadZipFile) as exc:
+    except (av.FFmpegError, ValueError, IndexError) as exc:
         raise SegmentDataError(
             "corrupt_video", f"HEVC decode failed after {decoded} frames ({exc})"
+        ) from None
+    except (OSError, zipfile.BadZipFile) as exc:  # the stream's bytes could not be read
+        raise SegmentDataError(
+            "corrupt_video",
+            f"reading the HEVC stream failed after {decoded} frames ({exc})",
+            read_error=True,
         ) from None
     if decoded == 0:
         raise SegmentDataError("corrupt_video", "the HEVC stream holds no decodable frame")

@@ -44,6 +44,10 @@ PARTS_DIR = "parts"
 LISTING_REJECTS = "_listing_rejects.json"
 PART_INFO = "part.json"
 UNEXPECTED = "unexpected_error"
+READ_ERROR_NOTE = (
+    "%d segment(s) rejected because their bytes could not be read (bad CRC, truncated member, "
+    "I/O error; first: %s): the source copy is damaged, a fresh download gets a new dataset id"
+)
 
 
 @dataclass
@@ -56,6 +60,7 @@ class PrepareResult:
     cache_hit: bool
     frames: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
+    read_errors: list[str] = field(default_factory=list)
 
 
 def _segment_key(ref: SegmentRef) -> str:
@@ -196,6 +201,9 @@ def _finalize(
     rejected: dict[str, int] = {}
     for r in rejects:
         rejected[r["reason"]] = rejected.get(r["reason"], 0) + 1
+    read_errors = sorted(r["segment_id"] for r in rejects if r.get("read_error"))
+    if read_errors:
+        log.warning(READ_ERROR_NOTE, len(read_errors), ", ".join(read_errors[:3]))
     present = [s for s in fmt.SPLITS if splits[s]["frames"]]
     signal_tables = {s: fmt.read_split(staging, s, list(fmt.SIGNALS)) for s in present}
     write_json_atomic(staging / fmt.STATS, signal_stats(signal_tables))
@@ -208,6 +216,7 @@ def _finalize(
         "segments": len(kept),
         "splits": splits,
         "rejections": rejected,
+        "read_errors": read_errors,
         "source": description,
         "parameters": config_dict(config),
     }
@@ -242,6 +251,7 @@ def _result(ws: Workspace, kind: str, artefact: str, cache_hit: bool) -> Prepare
         info = json.loads((path / fmt.INFO).read_text())
         result.frames = {s: v["frames"] for s, v in info["splits"].items()}
         result.rejected = info["rejections"]
+        result.read_errors = info.get("read_errors", [])
     return result
 
 

@@ -226,4 +226,5 @@ def process_segment(ref: SegmentRef, config: PrepareConfig, threads: int = 1) ->
     try:
         return _read_segment(ref, config, threads)
     except SegmentDataError as exc:
-        return SegmentOutcome(ref, reason=exc.reason, detail=exc.detail)
+        summary = {"read_error": True} if exc.read_error else {}
+        return SegmentOutcome(ref, reason=exc.reason, detail=exc.detail, summary=summary)

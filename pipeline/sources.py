@@ -1,13 +1,14 @@
 """The four sources of `pipeline prepare`: hub, zip, dir and synthetic, as lists of segments.
 
 Each source resolves to segment references, the rejections found while listing (unsafe zip
-members), and a content fingerprint that goes into the dataset id.
+members), and a content fingerprint that goes into the dataset id: a sha256 of every byte the
+stage reads (the hub's LFS sha256 where it gives one), so damaged and good copies never share an
+id and a re-downloaded source is never a cache hit for a damaged one.
 """
 
 from __future__ import annotations
 
 import hashlib
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,11 +20,12 @@ from pipeline.comma2k19.segment import (
     discover_dir_with_duplicates,
     discover_zip,
 )
-from pipeline.errors import InputDataError, UsageError
+from pipeline.errors import UsageError
+from pipeline.progress import progress_bar
 from pipeline.workspace import Workspace, canonical_json
 
 SOURCES = ("hub", "zip", "dir", "synthetic")
-FINGERPRINT_EDGE_BYTES = 1 << 16
+HASH_BLOCK = 1 << 20
 
 
 @dataclass(frozen=True)
@@ -54,50 +56,50 @@ def _digest(items: list) -> str:
     return hashlib.sha256(canonical_json(items).encode()).hexdigest()[:16]
 
 
-def zip_fingerprint(path: Path) -> str:
-    """Content id of a zip from its central directory (names, CRC32s, sizes): cheap and exact."""
-    try:
-        with zipfile.ZipFile(path) as archive:
-            return _digest([(i.filename, i.CRC, i.file_size) for i in archive.infolist()])
-    except (zipfile.BadZipFile, OSError) as exc:
-        raise InputDataError(f"{path} is truncated or not a zip archive ({exc})") from None
-
-
-def _file_print(path: Path) -> tuple[int, int, str]:
-    """A file's size, mtime_ns and a hash of its first and last 64 KiB (not the whole file)."""
-    stat = path.stat()
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        digest.update(fh.read(FINGERPRINT_EDGE_BYTES))
-        if stat.st_size > FINGERPRINT_EDGE_BYTES:
-            fh.seek(max(stat.st_size - FINGERPRINT_EDGE_BYTES, FINGERPRINT_EDGE_BYTES))
-            digest.update(fh.read(FINGERPRINT_EDGE_BYTES))
-    return stat.st_size, stat.st_mtime_ns, digest.hexdigest()
+def content_sha256(paths: list[Path]) -> dict[str, str]:
+    """Streamed sha256 of every byte of each file, keyed by path, with a progress bar."""
+    sizes = {path: path.stat().st_size for path in paths}
+    hashes = {}
+    with progress_bar("hash source", sum(sizes.values())) as bar:
+        for path in paths:
+            digest = hashlib.sha256()
+            with open(path, "rb") as fh:
+                for block in iter(lambda fh=fh: fh.read(HASH_BLOCK), b""):
+                    digest.update(block)
+                    bar.update(0, advance=len(block))
+            hashes[str(path)] = digest.hexdigest()
+    return hashes
 
 
 def dir_fingerprint(refs: list[SegmentRef]) -> str:
-    """Content id of an extracted tree from every file's path, size, mtime and edges.
+    """Content id of an extracted tree: every file's path under its segment and its sha256.
 
-    Hashing the first and last 64 KiB keeps it fast on multi-GB trees; the modification time
-    catches in-place edits between the edges (so a copy that does not keep mtimes gets a new
-    id, and is prepared again rather than mistaken for the old content).
+    Every byte is hashed (not just sizes or times), so a damaged copy and a good copy of the
+    same tree never share a dataset id, and a copy that does not keep mtimes keeps its id.
     """
-    items = []
+    files = []
     for ref in refs:
         root = Path(ref.container)
-        for path in sorted(p for p in root.rglob("*") if p.is_file()):
-            items.append((ref.segment_id, path.relative_to(root).as_posix(), *_file_print(path)))
+        files += [(ref, p) for p in sorted(p for p in root.rglob("*") if p.is_file())]
+    hashes = content_sha256([path for _, path in files])
+    items = [
+        (ref.segment_id, path.relative_to(ref.container).as_posix(), hashes[str(path)])
+        for ref, path in files
+    ]
     return _digest(items)
 
 
-def _from_zips(zips: list[Path]) -> ResolvedSource:
-    refs, rejections, prints = [], [], []
+def _from_zips(zips: list[Path], known: dict[Path, str] | None = None) -> ResolvedSource:
+    """The segments of chunk zips; the id covers each zip's sha256 (hashed here unless known)."""
+    refs, rejections = [], []
     for path in zips:
         found, unsafe = discover_zip(path)
         refs += found
         rejections += unsafe
-        prints.append(zip_fingerprint(path))
-    return ResolvedSource(refs, rejections, _digest(prints))
+    known = {str(p): sha for p, sha in (known or {}).items() if sha}
+    hashes = {**known, **content_sha256([p for p in zips if str(p) not in known])}
+    shas = [hashes[str(p)] for p in zips]
+    return ResolvedSource(refs, rejections, _digest(shas), {"sha256": shas})
 
 
 def resolve_source(ws: Workspace, spec: SourceSpec) -> ResolvedSource:
@@ -112,15 +114,15 @@ def resolve_source(ws: Workspace, spec: SourceSpec) -> ResolvedSource:
         if spec.path is None:
             raise UsageError("--source zip needs a path: --source zip --path Chunk_1.zip")
         source = _from_zips([spec.path])
-        source.description = {"source": "zip", "path": str(spec.path)}
+        source.description.update(source="zip", path=str(spec.path))
         return source
     if spec.kind == "dir":
         if spec.path is None:
             raise UsageError("--source dir needs a path: --source dir --path ./Chunk_1")
         refs, duplicates = discover_dir_with_duplicates(spec.path)
-        return ResolvedSource(
-            refs, duplicates, dir_fingerprint(refs), {"source": "dir", "path": str(spec.path)}
-        )
+        content = dir_fingerprint(refs)
+        description = {"source": "dir", "path": str(spec.path), "content": content}
+        return ResolvedSource(refs, duplicates, content, description)
     if spec.kind == "synthetic":
         from pipeline.synthetic import generate_synthetic
 
@@ -145,13 +147,15 @@ def resolve_source(ws: Workspace, spec: SourceSpec) -> ResolvedSource:
     if not spec.chunks or min(spec.chunks) < 1:
         raise UsageError(f"--chunks must be positive chunk numbers, got {spec.chunks}")
     download = download_chunks(ws, chunks=list(spec.chunks), revision=spec.revision)
-    source = _from_zips(download.zips)
-    source.description = {
-        "source": "hub",
-        "repo_id": download.repo_id,
-        "revision": download.revision,
-        "requested_revision": download.requested_revision,
-        "files": {str(k): v for k, v in download.files.items()},
-        "source_dataset": layout.HUB_REPO_ID,
-    }
+    source = _from_zips(download.zips, download.sha256)
+    source.description.update(
+        {
+            "source": "hub",
+            "repo_id": download.repo_id,
+            "revision": download.revision,
+            "requested_revision": download.requested_revision,
+            "files": {str(k): v for k, v in download.files.items()},
+            "source_dataset": layout.HUB_REPO_ID,
+        }
+    )
     return source

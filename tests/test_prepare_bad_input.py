@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -21,7 +22,7 @@ from pipeline.comma2k19.segment import discover_dir, discover_dir_with_duplicate
 from pipeline.errors import UsageError
 from pipeline.prepare import prepare
 from pipeline.prepare_segment import PrepareConfig
-from pipeline.sources import FINGERPRINT_EDGE_BYTES, SourceSpec, dir_fingerprint
+from pipeline.sources import SourceSpec, dir_fingerprint
 from pipeline.synthetic import save_array
 from pipeline.workspace import Workspace
 from tests import factories
@@ -141,34 +142,35 @@ def test_backslash_names_that_climb_out_are_unsafe(raw_tree, tmp_path):
     assert rejections and {r.reason for r in rejections} == {"unsafe_member_name"}
 
 
-# Finding: the dir fingerprint missed edits past the first 64 KiB.
+# Finding: the dir fingerprint missed edits past the first 64 KiB (and then any edit that kept
+# the file's size and modification time).
 
 
-def test_dir_fingerprint_sees_edits_past_the_head(raw_tree, tmp_path):
+def test_dir_fingerprint_sees_every_byte_and_not_the_mtime(raw_tree, tmp_path):
     segment = factories.copy_segment(_good(raw_tree), tmp_path / "tree")
-    video = segment / layout.VIDEO  # a full-length segment's video: head, middle and tail
-    size = 4 * FINGERPRINT_EDGE_BYTES
+    video = segment / layout.VIDEO
+    size = 1 << 18
     video.write_bytes(np.random.default_rng(0).bytes(size))
 
     def fingerprint() -> str:
         return dir_fingerprint(discover_dir(tmp_path / "tree"))
 
-    def overwrite(offset: int, keep_mtime: bool) -> None:
+    def overwrite(offset: int) -> None:
         stat = video.stat()
         with open(video, "r+b") as fh:
             fh.seek(offset)
             fh.write(b"\x00" * 16)
-        if keep_mtime:
-            os.utime(video, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+        os.utime(video, ns=(stat.st_atime_ns, stat.st_mtime_ns))
         assert video.stat().st_size == size
 
     before = fingerprint()
+    os.utime(video, ns=(1, 1))  # a copy that does not keep mtimes: same content, same id
     assert fingerprint() == before
-    overwrite(size - 100, keep_mtime=True)  # tail, same size and mtime
-    after_tail = fingerprint()
-    assert after_tail != before
-    overwrite(size // 2, keep_mtime=False)  # middle: only the mtime tells
-    assert fingerprint() != after_tail
+    overwrite(size // 2)  # the middle, same size and mtime
+    middle = fingerprint()
+    assert middle != before
+    overwrite(size - 100)
+    assert fingerprint() != middle
 
 
 # Finding: NaN (and infinity) passed the option checks.
@@ -295,6 +297,44 @@ def test_zip_members_failing_their_crc_are_rejections(raw_tree, tmp_path):
         f"{routes[3]}/0": "unreadable_array",
     }
     assert all("CRC" in detail for _, detail in rejects.values()), rejects
+
+
+def _damage_member_data(archive: Path, member: str) -> None:
+    """Flip one byte inside a stored member's data; the central directory stays intact."""
+    with zipfile.ZipFile(archive) as zf:
+        info = zf.getinfo(member)
+    data = bytearray(archive.read_bytes())
+    name_len, extra_len = struct.unpack(
+        "<HH", data[info.header_offset + 26 : info.header_offset + 30]
+    )
+    start = info.header_offset + 30 + name_len + extra_len
+    data[start + info.file_size // 2] ^= 0xFF
+    archive.write_bytes(bytes(data))
+
+
+def test_a_damaged_zip_and_its_good_download_are_different_datasets(raw_tree, tmp_path):
+    routes = [f"00000000000000{k:02d}|2018-01-01--00-00-{k:02d}" for k in range(2)]
+    members = {}
+    for route in routes:
+        members.update(_segment_members(_good(raw_tree), f"Chunk_1/{route}/0/"))
+    good = _zip_members(tmp_path / "good.zip", members)
+    archive = tmp_path / "Chunk_1.zip"
+    shutil.copy(good, archive)
+    _damage_member_data(archive, f"Chunk_1/{routes[1]}/0/{layout.SPEED_T}")
+    ws = Workspace(tmp_path / "ws")
+    damaged = prepare(ws, source=SourceSpec("zip", archive), config=SMALL)
+    assert _rejects(damaged)[f"{routes[1]}/0"][0] == "unreadable_array"
+    assert damaged.read_errors == [f"{routes[1]}/0"]
+    info = json.loads((damaged.path / fmt.INFO).read_text())
+    assert info["read_errors"] == [f"{routes[1]}/0"]
+    assert "unreadable bytes" in (damaged.path / fmt.CARD).read_text()
+    assert info["source"]["sha256"] == [hashlib.sha256(archive.read_bytes()).hexdigest()]
+
+    shutil.copy(good, archive)  # the re-download, at the same path
+    fresh = prepare(ws, source=SourceSpec("zip", archive), config=SMALL)
+    assert fresh.dataset_id != damaged.dataset_id and not fresh.cache_hit
+    assert len(_segments(fresh)) == 2 and not fresh.read_errors
+    assert prepare(ws, source=SourceSpec("zip", archive), config=SMALL).cache_hit
 
 
 @pytest.mark.parametrize("name", ["../x", "", "a b", "latest"])

@@ -24,6 +24,12 @@ def _print_result(result: PrepareResult) -> None:
         out_console.print(f"frames: {frames}", highlight=False)
         rejected = ", ".join(f"{k} {v}" for k, v in result.rejected.items()) or "none"
         out_console.print(f"rejected segments: {rejected}", highlight=False)
+    if result.read_errors:
+        out_console.print(
+            f"warning: {len(result.read_errors)} segment(s) could not be read (bad CRC, truncated "
+            "member or I/O error): the source copy is damaged; re-download it",
+            highlight=False,
+        )
 
 
 @app.command("prepare")

@@ -20,7 +20,7 @@ import json
 import logging
 import os
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path, PurePosixPath
 from typing import Any
 from urllib.parse import quote
@@ -72,6 +72,7 @@ class HubDownload:
     requested_revision: str
     zips: list[Path]
     files: dict[int, str]
+    sha256: dict[Path, str | None] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -134,6 +135,7 @@ def download_chunks(
         requested_revision=requested,
         zips=zips,
         files={n: listing[n].filename for n in wanted},
+        sha256={z: listing[n].sha256 for z, n in zip(zips, wanted, strict=True)},
     )
 
 

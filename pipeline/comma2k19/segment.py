@@ -21,6 +21,9 @@ from pipeline.comma2k19 import layout
 from pipeline.errors import InputDataError
 
 SEGMENT_MARKERS = ("global_pose", "processed_log", layout.VIDEO)
+# What reading a file or a zip member raises when its bytes cannot be read (bad CRC-32, a
+# truncated member, an I/O error), as opposed to bytes that were read but do not parse.
+READ_ERRORS = (OSError, EOFError, zipfile.BadZipFile)
 
 
 @dataclass(frozen=True)
@@ -48,12 +51,17 @@ class Rejection:
 
 
 class SegmentDataError(InputDataError):
-    """One segment's data is unusable; prepare records it as a rejection with this reason."""
+    """One segment's data is unusable; prepare records it as a rejection with this reason.
 
-    def __init__(self, reason: str, detail: str) -> None:
+    `read_error` marks bytes that could not be read at all (an I/O-level fault of the source,
+    which a fresh copy may not have), as opposed to bytes that were read and are malformed.
+    """
+
+    def __init__(self, reason: str, detail: str, *, read_error: bool = False) -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
         self.detail = detail
+        self.read_error = read_error
 
 
 def _chunk_of(parts: tuple[str, ...]) -> int:
@@ -179,11 +187,19 @@ class SegmentFiles:
         """One npy array; a missing or unreadable one is a SegmentDataError."""
         if not self.has(name):
             raise SegmentDataError("missing_array", f"{self.ref.segment_id} has no {name}")
+        data = self._read("unreadable_array", name)
+        try:
+            return np.load(io.BytesIO(data), allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise SegmentDataError("unreadable_array", f"{name}: {exc}") from None
+
+    def _read(self, reason: str, name: str) -> bytes:
+        """All bytes of one file; a failure to read them is a read_error rejection."""
         try:
             with self._open(name) as fh:
-                return np.load(io.BytesIO(fh.read()), allow_pickle=False)
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-            raise SegmentDataError("unreadable_array", f"{name}: {exc}") from None
+                return fh.read()
+        except READ_ERRORS as exc:
+            raise SegmentDataError(reason, f"{name}: {exc}", read_error=True) from None
 
     def open_video(self) -> BinaryIO:
         if not self.has(layout.VIDEO):
@@ -198,10 +214,10 @@ class SegmentFiles:
         """
         if not self.has(layout.SCENE_FILE):
             return None
+        data = self._read("unreadable_scene", layout.SCENE_FILE)
         try:
-            with self._open(layout.SCENE_FILE) as fh:
-                scene = json.loads(fh.read())
-        except (ValueError, OSError, zipfile.BadZipFile) as exc:
+            scene = json.loads(data)
+        except ValueError as exc:
             raise SegmentDataError("unreadable_scene", f"{layout.SCENE_FILE}: {exc}") from None
         if not _is_scene(scene):
             raise SegmentDataError(
@@ -233,6 +249,8 @@ def open_segment(ref: SegmentRef) -> Iterator[SegmentFiles]:
     try:
         archive = zipfile.ZipFile(ref.container)
     except (zipfile.BadZipFile, OSError) as exc:
-        raise SegmentDataError("unreadable_archive", f"{ref.container}: {exc}") from None
+        raise SegmentDataError(
+            "unreadable_archive", f"{ref.container}: {exc}", read_error=True
+        ) from None
     with archive:
         yield SegmentFiles(ref, archive)
