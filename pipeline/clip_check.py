@@ -242,8 +242,7 @@ def store_results(ws: Workspace, result: CheckResult) -> Path:
         }
         for r in result.rows
     ]
-    with results.results_lock(ws):
-        results.replace_rows(ws, RESULTS_TABLE, rows)
+    results.replace_rows(ws, RESULTS_TABLE, rows)
     return results.table_path(ws, RESULTS_TABLE)
 
 

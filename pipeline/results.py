@@ -1,41 +1,67 @@
-"""The results tables: Parquet files under `<workspace>/results/` and the DuckDB views over them.
+"""The results tables: Parquet files in generations under `<workspace>/results/`, and DuckDB views.
 
-    results/runs.parquet          one row per evaluated run (key: run_id)
-    results/metrics.parquet       long format, one figure per row (key: run_id, split)
-    results/predictions.parquet   one row per frame, task and condition (key: run_id, split)
-    results/concept_topk.parquet  one row per frame, condition and rank (key: run_id, split)
-    results/concepts.parquet      statements by concept-set id (key: set_id)
-    results/clip_check.parquet    `pipeline clip check` AUROCs by attribute value
-                                  (key: clip, concepts, dataset, split)
+    results/current -> generations/g000007     the pointer: a symbolic link
+    results/generations/g000007/runs.parquet          one row per evaluated run (key: run_id)
+                               /metrics.parquet       one figure per row (key: run_id, split)
+                               /predictions.parquet   one row per frame, task and condition
+                               /concept_topk.parquet  one row per frame, condition and rank
+                               /concepts.parquet      statements by concept-set id (key: set_id)
+                               /clip_check.parquet    `pipeline clip check` AUROCs by attribute
 
-Writing a table replaces the rows whose key matches the new rows and keeps the rest, through a
-temporary file and a rename, so a re-evaluation never duplicates rows and readers never see
-half a file. Each file carries its schema version in the Parquet metadata; a file of another
-schema is refused rather than silently mixed. `connect` opens an in-memory DuckDB whose views
-(`runs`, `metrics`, `predictions`, `concept_topk`, `concepts`, `clip_check`,
-`metric_summary`) read these
-files, with file access outside results/ disabled and the configuration locked.
+A write (`publish`) builds a whole new generation in a staging folder: the tables it updates
+(rows whose key matches the new rows are replaced, the rest kept) and hard links to the ones it
+does not; then it renames the folder into place and switches the one pointer, the link
+`current`, by a rename (outside tools read `results/current/<table>.parquet`). Readers follow
+the pointer, so they only ever see a complete set of tables: a failure (a full disk, a kill)
+part-way leaves the previous generation current and whole. Each file
+carries its schema version in the Parquet metadata; a file of another schema, or the flat
+layout of schema 1 (tables directly in results/), is refused rather than silently mixed.
+`connect` opens an in-memory DuckDB whose views (`runs`, `metrics`, `predictions`,
+`concept_topk`, `concepts`, `clip_check`, `metric_summary`) read the current generation, with
+file access outside it disabled and the configuration locked.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import re
+import shutil
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from pipeline.errors import InputDataError
-from pipeline.workspace import LOCKS, Workspace, atomic_path, file_lock, reading
+from pipeline.errors import InputDataError, NotFoundError
+from pipeline.results_schema import (
+    CLIP_CHECK_SCHEMA,
+    CONCEPT_TOPK_SCHEMA,
+    CONCEPTS_SCHEMA,
+    METRICS_SCHEMA,
+    PREDICTIONS_SCHEMA,
+    RUNS_SCHEMA,
+)
+from pipeline.workspace import (
+    LOCKS,
+    Workspace,
+    damaged,
+    file_lock,
+    reading,
+)
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: generations behind a pointer file (1 kept the tables in results/)
 RESULTS_DIR = "results"
+CURRENT = "current"
+GENERATIONS = "generations"
+GENERATION = re.compile(r"g\d{6}")
+STAGING_PREFIX = ".staging-"
+KEEP_GENERATIONS = 2  # the current one and the one before, which a reader may still have open
 VERSION_KEY = b"pipeline.results.schema_version"
 KEY_SEPARATOR = "\x1f"
 
@@ -52,109 +78,6 @@ CONCEPTS_TASK = "concepts"
 REGRESSION_METRICS = ("mae", "bias", "mean_error", "rmse")
 OVERLAP = "overlap"
 TEACHER_OVERLAP = "teacher_overlap"
-
-_CONDITION = [
-    pa.field("condition", pa.string(), nullable=False),
-    pa.field("perturbation", pa.string(), nullable=False),
-    pa.field("level", pa.float64(), nullable=False),
-    pa.field("draw", pa.int32(), nullable=False),
-]
-_FRAME = [
-    pa.field("segment_id", pa.string(), nullable=False),
-    pa.field("frame_index", pa.int32(), nullable=False),
-]
-
-RUNS_SCHEMA = pa.schema(
-    [
-        pa.field("run_id", pa.string(), nullable=False),
-        pa.field("stage", pa.string(), nullable=False),
-        pa.field("task", pa.string()),
-        pa.field("losses", pa.string()),
-        pa.field("dataset", pa.string()),
-        pa.field("embeddings", pa.string()),
-        pa.field("concepts", pa.string()),
-        pa.field("text_embeddings", pa.string()),
-        pa.field("clip", pa.string()),
-        pa.field("clip_untrained", pa.bool_()),
-        pa.field("parent_run", pa.string()),
-        pa.field("seed", pa.int64()),
-        pa.field("preset", pa.string()),
-        pa.field("hyperparameters", pa.string()),
-        pa.field("best_epoch", pa.int32()),
-        pa.field("epochs", pa.int32()),
-        pa.field("train_seconds", pa.float64()),
-        pa.field("split", pa.string()),
-        pa.field("eval_seconds", pa.float64()),
-        pa.field("evaluated_at", pa.timestamp("us", tz="UTC")),
-    ]
-)
-METRICS_SCHEMA = pa.schema(
-    [
-        pa.field("run_id", pa.string(), nullable=False),
-        pa.field("split", pa.string(), nullable=False),
-        pa.field("perturbation", pa.string(), nullable=False),
-        pa.field("level", pa.float64(), nullable=False),
-        pa.field("draw", pa.int32(), nullable=False),
-        pa.field("task", pa.string(), nullable=False),
-        pa.field("metric", pa.string(), nullable=False),
-        pa.field("k", pa.int32()),
-        pa.field("value", pa.float64()),
-        pa.field("n", pa.int64(), nullable=False),
-    ]
-)
-PREDICTIONS_SCHEMA = pa.schema(
-    [
-        pa.field("run_id", pa.string(), nullable=False),
-        pa.field("split", pa.string(), nullable=False),
-        *_CONDITION,
-        *_FRAME,
-        pa.field("task", pa.string(), nullable=False),
-        pa.field("target", pa.float32()),
-        pa.field("prediction", pa.float32()),
-    ]
-)
-CONCEPT_TOPK_SCHEMA = pa.schema(
-    [
-        pa.field("run_id", pa.string(), nullable=False),
-        pa.field("split", pa.string(), nullable=False),
-        *_CONDITION,
-        *_FRAME,
-        pa.field("concept_set", pa.string(), nullable=False),
-        pa.field("rank", pa.int16(), nullable=False),
-        pa.field("concept_index", pa.int32(), nullable=False),
-        pa.field("score", pa.float32(), nullable=False),
-    ]
-)
-CONCEPTS_SCHEMA = pa.schema(
-    [
-        pa.field("set_id", pa.string(), nullable=False),
-        pa.field("concept_index", pa.int32(), nullable=False),
-        pa.field("statement", pa.string(), nullable=False),
-        pa.field("operation", pa.string()),
-        pa.field("parent", pa.string()),
-        pa.field("rate", pa.float64()),
-    ]
-)
-CLIP_CHECK_SCHEMA = pa.schema(
-    [
-        pa.field("clip", pa.string(), nullable=False),
-        pa.field("clip_untrained", pa.bool_()),
-        pa.field("concepts", pa.string(), nullable=False),
-        pa.field("dataset", pa.string(), nullable=False),
-        pa.field("split", pa.string(), nullable=False),
-        pa.field("attribute", pa.string()),
-        pa.field("value", pa.string()),
-        pa.field("headline", pa.bool_()),
-        pa.field("auroc", pa.float64()),
-        pa.field("n_pos", pa.int64()),
-        pa.field("n_neg", pa.int64()),
-        pa.field("pos_routes", pa.int64()),
-        pa.field("neg_routes", pa.int64()),
-        pa.field("statements", pa.int64()),
-        pa.field("top_k_share", pa.float64()),
-        pa.field("checked_at", pa.timestamp("ms", tz="UTC")),
-    ]
-)
 
 
 @dataclass(frozen=True)
@@ -217,23 +140,63 @@ def results_dir(ws: Workspace) -> Path:
     return ws.root / RESULTS_DIR
 
 
+def current_generation(ws: Workspace) -> Path | None:
+    """The folder of the current generation of tables, or None before the first write."""
+    folder = results_dir(ws)
+    pointer = folder / CURRENT
+    if not pointer.is_symlink():
+        flat = sorted(p.name for p in folder.glob("*.parquet")) if folder.is_dir() else []
+        if flat:
+            raise InputDataError(
+                f"{folder} holds results tables in the layout of results schema 1 "
+                f"({', '.join(flat)}); this tool reads schema {SCHEMA_VERSION}: move {folder} "
+                "away and run pipeline evaluate again"
+            )
+        return None
+    fix = f"move {folder} away and run pipeline evaluate again"
+    target = PurePosixPath(os.readlink(pointer))
+    if len(target.parts) != 2 or target.parts[0] != GENERATIONS:
+        raise damaged(pointer, f"points at {target}, not a generation", fix)
+    generation = folder / GENERATIONS / target.name
+    if not GENERATION.fullmatch(target.name) or not generation.is_dir():
+        raise damaged(pointer, f"its generation {target} is missing", fix)
+    return generation
+
+
+def _point_at(folder: Path, name: str) -> None:
+    """Switch the `current` link to a generation in one rename (readers see old or new)."""
+    link = folder / f".{CURRENT}.tmp{os.getpid()}"
+    link.unlink(missing_ok=True)
+    os.symlink(f"{GENERATIONS}/{name}", link)
+    os.replace(link, folder / CURRENT)
+
+
 def table_path(ws: Workspace, name: str) -> Path:
-    return results_dir(ws) / TABLES[name].file
+    """The file of a table in the current generation (NotFoundError before any results)."""
+    generation = current_generation(ws)
+    if generation is None:
+        raise NotFoundError(
+            f"no evaluation results yet in workspace {ws.root}; run pipeline evaluate first"
+        )
+    return generation / TABLES[name].file
 
 
 def _with_version(schema: pa.Schema) -> pa.Schema:
     return schema.with_metadata({VERSION_KEY: str(SCHEMA_VERSION).encode()})
 
 
-def read_table(ws: Workspace, name: str) -> pa.Table:
-    """A results table as Arrow (empty with the right schema when the file does not exist)."""
-    spec = TABLES[name]
-    path = table_path(ws, name)
-    if not path.is_file():
+def _read_file(path: Path | None, spec: TableSpec) -> pa.Table:
+    if path is None or not path.is_file():
         return spec.schema.empty_table()
     check_schema(path, spec)
     with reading(path, spec.fix):
         return pq.read_table(path).replace_schema_metadata(None)
+
+
+def read_table(ws: Workspace, name: str) -> pa.Table:
+    """A table of the current generation (empty with the right schema when it has none)."""
+    generation = current_generation(ws)
+    return _read_file(generation and generation / TABLES[name].file, TABLES[name])
 
 
 def check_schema(path: Path, spec: TableSpec) -> None:
@@ -268,24 +231,79 @@ def conform(rows: pa.Table | list[dict], schema: pa.Schema) -> pa.Table:
     return rows.select(schema.names).cast(schema)
 
 
-def replace_rows(ws: Workspace, name: str, rows: pa.Table | list[dict]) -> int:
-    """Write rows into a table, replacing existing rows with the same key; returns the row count.
-
-    The caller holds `results_lock(ws)` when it writes several tables that belong together.
-    """
-    spec = TABLES[name]
+def _merged(spec: TableSpec, old_path: Path | None, rows: pa.Table | list[dict]) -> pa.Table:
+    """The old rows whose key the new rows do not have, then the new rows."""
     new = conform(rows, spec.schema)
-    old = read_table(ws, name)
+    old = _read_file(old_path, spec)
     if old.num_rows:
         stale = pc.is_in(_keys(old, spec.key), value_set=_keys(new, spec.key).unique())
         old = old.filter(pc.invert(stale))
-    merged = pa.concat_tables([old, new]) if old.num_rows else new
-    path = table_path(ws, name)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        pq.write_table(merged.cast(_with_version(spec.schema)), tmp)
-    log.debug("results %s: %d new rows, %d in all", name, new.num_rows, merged.num_rows)
-    return merged.num_rows
+    return pa.concat_tables([old, new]) if old.num_rows else new
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    """A hard link (generations never change a file in place), else a copy."""
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
+
+
+def _generations(folder: Path) -> list[Path]:
+    found = folder.glob("g*") if folder.is_dir() else []
+    return sorted(p for p in found if GENERATION.fullmatch(p.name))
+
+
+def _build(staging: Path, current: Path | None, tables: dict) -> dict[str, int]:
+    """Write the updated tables and link the others into a new generation's staging folder."""
+    counts = {}
+    for name, spec in TABLES.items():
+        old_path = current / spec.file if current else None
+        if name in tables:
+            merged = _merged(spec, old_path, tables[name])
+            pq.write_table(merged.cast(_with_version(spec.schema)), staging / spec.file)
+            counts[name] = merged.num_rows
+            log.debug("results %s: %d rows", name, merged.num_rows)
+        elif old_path is not None and old_path.is_file():
+            _link_or_copy(old_path, staging / spec.file)
+    return counts
+
+
+def publish(ws: Workspace, tables: dict[str, pa.Table | list[dict]]) -> dict[str, int]:
+    """Write several tables as one new generation, switched in by one rename; rows per table.
+
+    Holds the results lock; a failure part-way removes the staging folder and leaves the
+    previous generation current and complete.
+    """
+    unknown = sorted(set(tables) - set(TABLES))
+    if unknown:
+        raise ValueError(f"unknown results tables {unknown}")
+    with results_lock(ws):
+        current = current_generation(ws)
+        folder = results_dir(ws) / GENERATIONS
+        folder.mkdir(parents=True, exist_ok=True)
+        for stale in folder.glob(f"{STAGING_PREFIX}*"):  # a killed writer's
+            shutil.rmtree(stale, ignore_errors=True)
+        existing = _generations(folder)
+        name = f"g{int(existing[-1].name[1:]) + 1 if existing else 1:06d}"
+        staging = folder / f"{STAGING_PREFIX}{name}"
+        staging.mkdir()
+        try:
+            counts = _build(staging, current, tables)
+            os.replace(staging, folder / name)
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+        _point_at(results_dir(ws), name)
+        for old in _generations(folder)[:-KEEP_GENERATIONS]:
+            with contextlib.suppress(OSError):
+                shutil.rmtree(old)
+    log.debug("results generation %s: %s", name, ", ".join(sorted(tables)))
+    return counts
+
+
+def replace_rows(ws: Workspace, name: str, rows: pa.Table | list[dict]) -> int:
+    """Publish one table's rows (replacing rows with the same key); returns its row count."""
+    return publish(ws, {name: rows})[name]
 
 
 def results_lock(ws: Workspace):
@@ -300,15 +318,21 @@ def _sql_text(value: str) -> str:
 def connect(ws: Workspace):
     """An in-memory DuckDB with one view per results table, unable to touch other files.
 
-    Tables without a file yet are empty views of the right columns. External access is
-    switched off except for results/, and the configuration is locked against change.
+    Tables without a file in the current generation are empty views of the right columns; a
+    workspace without results is a NotFoundError naming it. External access is switched off
+    except for the generation's folder, and the configuration is locked against change.
     """
     import duckdb
 
+    generation = current_generation(ws)
+    if generation is None:
+        raise NotFoundError(
+            f"no evaluation results yet in workspace {ws.root}; run pipeline evaluate (or "
+            "pipeline clip check) first, or check --workspace"
+        )
     con = duckdb.connect(":memory:")
-    folder = results_dir(ws)
     for name, spec in TABLES.items():
-        path = table_path(ws, name)
+        path = generation / spec.file
         if path.is_file():
             check_schema(path, spec)
             con.execute(f"create view {name} as select * from read_parquet({_sql_text(str(path))})")
@@ -316,7 +340,7 @@ def connect(ws: Workspace):
             con.register(f"_{name}_empty", spec.schema.empty_table())
             con.execute(f"create view {name} as select * from _{name}_empty")
     con.execute(SUMMARY_VIEW)
-    con.execute(f"set allowed_directories=[{_sql_text(str(folder) + os.sep)}]")
+    con.execute(f"set allowed_directories=[{_sql_text(str(generation) + os.sep)}]")
     con.execute("set enable_external_access=false")
     con.execute("set autoinstall_known_extensions=false")
     con.execute("set autoload_known_extensions=false")

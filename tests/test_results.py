@@ -6,12 +6,15 @@ query and report tests share.
 
 from __future__ import annotations
 
+import errno
+import os
+
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
 from pipeline import results as res
-from pipeline.errors import InputDataError
+from pipeline.errors import InputDataError, NotFoundError
 from pipeline.workspace import Workspace
 
 DCG, DRIVE = "dcg0000000000001", "drive000000000002"
@@ -108,16 +111,18 @@ def concept_rows() -> list[dict]:
 
 def write_sample(ws: Workspace, *, untrained: bool = True) -> None:
     """Two evaluated runs (DCG and DRIVE with all four losses) with metrics and top concepts."""
-    res.replace_rows(ws, "metrics", metric_rows(DCG) + metric_rows(DRIVE, scale=0.9))
-    res.replace_rows(ws, "concept_topk", topk_rows(DCG) + topk_rows(DRIVE))
-    res.replace_rows(ws, "concepts", concept_rows())
-    res.replace_rows(
+    runs = [
+        run_row(DCG, "dcg", untrained=untrained),
+        run_row(DRIVE, "drive", losses="ci,si,co,so", untrained=untrained),
+    ]
+    res.publish(
         ws,
-        "runs",
-        [
-            run_row(DCG, "dcg", untrained=untrained),
-            run_row(DRIVE, "drive", losses="ci,si,co,so", untrained=untrained),
-        ],
+        {
+            "metrics": metric_rows(DCG) + metric_rows(DRIVE, scale=0.9),
+            "concept_topk": topk_rows(DCG) + topk_rows(DRIVE),
+            "concepts": concept_rows(),
+            "runs": runs,
+        },
     )
 
 
@@ -149,8 +154,10 @@ def test_tables_carry_the_schema_and_version(tmp_path):
 
 def test_a_file_of_another_schema_is_refused(tmp_path):
     ws = Workspace(tmp_path)
-    res.results_dir(ws).mkdir(parents=True)
-    pq.write_table(pa.table({"run_id": ["x"]}), res.table_path(ws, "metrics"))
+    res.replace_rows(ws, "metrics", metric_rows(DCG))
+    path = res.table_path(ws, "metrics")
+    path.unlink()
+    pq.write_table(pa.table({"run_id": ["x"]}), path)
     with pytest.raises(InputDataError, match="another results schema"):
         res.replace_rows(ws, "metrics", metric_rows(DCG))
     with pytest.raises(InputDataError, match="another results schema"):
@@ -158,13 +165,31 @@ def test_a_file_of_another_schema_is_refused(tmp_path):
     same_version = pa.schema([("run_id", pa.string())]).with_metadata(
         {res.VERSION_KEY: str(res.SCHEMA_VERSION).encode()}
     )
-    pq.write_table(pa.table({"run_id": ["x"]}, schema=same_version), res.table_path(ws, "metrics"))
+    path.unlink()
+    pq.write_table(pa.table({"run_id": ["x"]}, schema=same_version), path)
     with pytest.raises(InputDataError, match="columns run_id; this tool writes run_id, split"):
         res.connect(ws)
 
 
-def test_views_exist_even_without_files_and_summary_averages_draws(tmp_path):
+def test_the_flat_layout_of_schema_1_is_refused_in_one_line(tmp_path):
     ws = Workspace(tmp_path)
+    res.results_dir(ws).mkdir(parents=True)
+    pq.write_table(pa.table({"run_id": ["x"]}), res.results_dir(ws) / "metrics.parquet")
+    for call in (lambda: res.connect(ws), lambda: res.replace_rows(ws, "runs", [])):
+        with pytest.raises(InputDataError, match="layout of results schema 1") as caught:
+            call()
+        assert "\n" not in str(caught.value) and "move" in str(caught.value)
+
+
+def test_a_workspace_without_results_is_not_found_naming_it(tmp_path):
+    ws = Workspace(tmp_path / "TYPO")
+    with pytest.raises(NotFoundError, match=r"no evaluation results yet in workspace .*TYPO"):
+        res.connect(ws)
+
+
+def test_views_exist_for_tables_without_files_and_summary_averages_draws(tmp_path):
+    ws = Workspace(tmp_path)
+    res.replace_rows(ws, "clip_check", [])
     con = res.connect(ws)
     for name in (*res.TABLES, "metric_summary"):
         assert con.execute(f"select count(*) from {name}").fetchone() == (0,)
@@ -177,6 +202,53 @@ def test_views_exist_even_without_files_and_summary_averages_draws(tmp_path):
         [DCG],
     ).fetchone()
     assert (value, draws) == (pytest.approx(5.5), 2) and std == pytest.approx(0.7071, abs=1e-3)
+
+
+def _counts(ws: Workspace) -> dict:
+    con = res.connect(ws)
+    try:
+        runs = {r for (r,) in con.execute("select run_id from runs").fetchall()}
+        metric_runs = {r for (r,) in con.execute("select distinct run_id from metrics").fetchall()}
+        tables = {n: con.execute(f"select count(*) from {n}").fetchone()[0] for n in res.TABLES}
+    finally:
+        con.close()
+    return {"runs": runs, "metric_runs": metric_runs, "rows": tables}
+
+
+def test_a_failure_between_two_tables_leaves_the_previous_generation_whole(tmp_path, monkeypatch):
+    ws = Workspace(tmp_path)
+    write_sample(ws)
+    before = _counts(ws)
+    pointer = os.readlink(res.results_dir(ws) / res.CURRENT)
+    real_write = pq.write_table
+    written = []
+
+    def full_disk_after_one(table, where, *args, **kwargs):
+        if written:
+            raise OSError(errno.ENOSPC, "No space left on device", str(where))
+        written.append(where)
+        real_write(table, where, *args, **kwargs)
+
+    monkeypatch.setattr(res.pq, "write_table", full_disk_after_one)
+    third = "third00000000003"
+    with pytest.raises(OSError, match="No space left"):
+        res.publish(
+            ws,
+            {"metrics": metric_rows(third), "runs": [run_row(third, "dcg")]},
+        )
+    monkeypatch.undo()
+    assert written, "the first table was written before the failure"
+    assert os.readlink(res.results_dir(ws) / res.CURRENT) == pointer
+    assert _counts(ws) == before and third not in before["metric_runs"]
+    assert before["metric_runs"] <= before["runs"]
+    generations = res.results_dir(ws) / res.GENERATIONS
+    assert not list(generations.glob(f"{res.STAGING_PREFIX}*"))
+
+    res.publish(ws, {"metrics": metric_rows(third), "runs": [run_row(third, "dcg")]})
+    after = _counts(ws)
+    assert after["metric_runs"] == after["runs"] == before["runs"] | {third}
+    assert after["rows"]["concept_topk"] == before["rows"]["concept_topk"]  # linked, not lost
+    assert len(list(generations.glob("g*"))) == res.KEEP_GENERATIONS
 
 
 def test_condition_names():

@@ -498,12 +498,16 @@ def evaluate_run(
             concept_sets.append(scored.concept_set)
             bar.update(0, advance=1, rate=condition.name)
     seconds = time.perf_counter() - started
-    with res.results_lock(ws):
-        res.replace_rows(ws, "metrics", metric_rows)
-        res.replace_rows(ws, "predictions", pa.concat_tables(predictions))
-        res.replace_rows(ws, "concept_topk", pa.concat_tables(topk))
-        res.replace_rows(ws, "concepts", _concept_rows(ws, concept_sets))
-        res.replace_rows(ws, "runs", [_run_row(ws, loaded, split, seconds)])
+    res.publish(
+        ws,
+        {
+            "metrics": metric_rows,
+            "predictions": pa.concat_tables(predictions),
+            "concept_topk": pa.concat_tables(topk),
+            "concepts": _concept_rows(ws, concept_sets),
+            "runs": [_run_row(ws, loaded, split, seconds)],
+        },
+    )
     log.info("evaluated run %s on %s: %d conditions", run_id, split, len(conditions))
     return RunEvaluation(
         run_id,

@@ -87,7 +87,7 @@ def _print_check(result: CheckResult) -> None:
     out_console.print(f"mean AUROC: {_fmt(result.mean)}", highlight=False)
     for key, statements in result.examples.items():
         out_console.print(f"top concepts of {key} frames: {'; '.join(statements)}", highlight=False)
-    out_console.print(f"stored in: {result.results_path}", highlight=False)
+    out_console.print(f"stored in: {result.results_path}", highlight=False, soft_wrap=True)
 
 
 @clip_app.command("train")
