@@ -52,6 +52,7 @@ from pipeline.clip_models import (
     resolve_clip,
     save_clip_dir,
 )
+from pipeline.disk import save_torch
 from pipeline.errors import InputDataError, UsageError
 from pipeline.progress import progress_bar
 from pipeline.workspace import (
@@ -60,7 +61,6 @@ from pipeline.workspace import (
     Manifest,
     Workspace,
     artifact_id,
-    atomic_path,
     check_name,
     file_sha256,
 )
@@ -415,11 +415,8 @@ def _step_tokens(tokens: tuple, rows: Any) -> Any:
 
 
 def _save_state(path: Path, state: dict) -> None:
-    import torch
-
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    save_torch(state, path)
 
 
 def fit(

@@ -50,6 +50,7 @@ from pipeline.clip_models import (
     load_clip,
     resolve_clip,
 )
+from pipeline.disk import preallocate
 from pipeline.errors import InputDataError, NotFoundError, UsageError
 from pipeline.frame_loader import FrameRing, allocate_ring, frame_batches, ring_slots
 from pipeline.progress import progress_bar
@@ -259,11 +260,10 @@ def _open_arrays(staging: Path, split: str, rows: int, dim: int, sigmas: Sequenc
             existing = np.load(path, mmap_mode="r+")
             if existing.shape != (rows, dim) or existing.dtype != DTYPE:
                 existing = None
-        arrays[sigma] = (
-            existing
-            if existing is not None
-            else np.lib.format.open_memmap(path, mode="w+", dtype=DTYPE, shape=(rows, dim))
-        )
+        if existing is None:
+            existing = np.lib.format.open_memmap(path, mode="w+", dtype=DTYPE, shape=(rows, dim))
+        preallocate(path)
+        arrays[sigma] = existing
     return arrays
 
 

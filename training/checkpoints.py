@@ -14,18 +14,20 @@ from typing import Any
 
 import torch
 
+from pipeline.disk import save_torch
 from pipeline.errors import InputDataError, NotFoundError
-from pipeline.workspace import atomic_path
 from training.model import DCGModel, ModelSpec
 
 CHECKPOINT_FORMAT = 1
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    """Write a checkpoint through a temporary file and a rename (never half a file)."""
+    """Write a checkpoint through a temporary file and a rename (never half a file).
+
+    A full disk is an OSError (the CLI's exit 8), not torch's RuntimeError.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        torch.save({"format": CHECKPOINT_FORMAT, **payload}, tmp)
+    save_torch({"format": CHECKPOINT_FORMAT, **payload}, path)
 
 
 def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str, Any]:
