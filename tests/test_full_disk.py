@@ -12,7 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 from pipeline.cli import app
-from pipeline.workspace import Workspace
+from pipeline.core.workspace import Workspace
 from tests.dataset_factory import make_dataset
 from tests.full_disk import FullDisk
 from tests.test_train_cli import TINY

@@ -14,8 +14,8 @@ from typing import Any
 
 import torch
 
-from pipeline.disk import save_torch
-from pipeline.errors import InputDataError, NotFoundError
+from pipeline.core.disk import save_torch
+from pipeline.core.errors import InputDataError, NotFoundError
 from training.model import DCGModel, ModelSpec
 
 CHECKPOINT_FORMAT = 1

@@ -1,0 +1,156 @@
+"""`pipeline evaluate`: a trained run under the perturbation grid, written to the results tables.
+
+For each condition (clean; P1 image noise at the cached sigmas; P2 the perturbed concept sets'
+text embeddings swapped in; P3 parameter noise, `p3_draws` seeded draws per sigma; PGD in
+embedding space at the run's training eps) the model predicts every frame of the split, and
+the evaluation records per task MAE, bias (absolute mean error), mean_error, RMSE with their
+frame counts, the top-k overlap V_k between the clean and the perturbed concept vectors of the
+same frame, and for a run with a parent (DRIVE's teacher) the overlap between the teacher's and
+the run's concept vectors on the same input (the teacher keeps its own clean parameters under
+P3). Per-frame predictions and the top concepts of every frame are stored too.
+
+Everything a grid needs (noise sigmas in the cache, perturbed sets, their text embeddings) is
+checked before any model runs, so a missing piece fails in seconds with the command to make it.
+A re-evaluation replaces the run's rows for that split (see pipeline/results/tables.py).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import pyarrow as pa
+
+from pipeline.core.devices import resolve_device
+from pipeline.core.errors import NotFoundError
+from pipeline.core.progress import progress_bar
+from pipeline.core.workspace import Workspace
+from pipeline.results import tables as res
+from training import runs as run_layout
+from training.evaluate.grid import EvalGrid
+from training.evaluate.rows import (
+    concept_rows,
+    headline,
+    metric_rows_of,
+    prediction_table,
+    run_row,
+    topk_table,
+)
+from training.evaluate.scoring import Evaluator, load_run
+
+log = logging.getLogger(__name__)
+
+DEFAULT_SPLIT = "test"
+DEFAULT_STAGES = ("dcg", "drive")
+
+
+@dataclass
+class RunEvaluation:
+    """What one run's evaluation wrote: per condition, the headline figures."""
+
+    run_id: str
+    stage: str
+    split: str
+    seconds: float
+    clip_untrained: bool
+    summary: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def lines(self) -> list[str]:
+        """A short text table of the headline figures, one condition a line."""
+        names = sorted({key for figures in self.summary.values() for key in figures})
+        width = {n: max(12, len(n) + 2) for n in names}  # a gap even after a long name
+        head = f"{'condition':<14}" + "".join(f"{n:>{width[n]}}" for n in names)
+        rows = [
+            f"{condition:<14}"
+            + "".join(f"{figures.get(n, float('nan')):>{width[n]}.4f}" for n in names)
+            for condition, figures in self.summary.items()
+        ]
+        return [head, *rows]
+
+
+def latest_runs(ws: Workspace, stages: Sequence[str] = DEFAULT_STAGES) -> list[str]:
+    """The newest finished run of each stage that has one (`pipeline evaluate` alone)."""
+    newest: dict[str, str] = {}
+    for manifest in ws.manifests(run_layout.KIND):
+        stage = manifest.extra.get("stage") or manifest.parameters.get("stage")
+        if stage in stages:
+            newest[stage] = manifest.id
+    if not newest:
+        raise NotFoundError(
+            f"no finished {' or '.join(stages)} run in workspace {ws.root}; run pipeline train"
+        )
+    return [newest[stage] for stage in stages if stage in newest]
+
+
+def evaluate_run(
+    ws: Workspace,
+    run: str,
+    *,
+    split: str = DEFAULT_SPLIT,
+    grid: EvalGrid | None = None,
+    device: str = "cpu",
+    batch_size: int = 4,
+) -> RunEvaluation:
+    """Evaluate one finished run under the grid and write its rows to the results tables."""
+    grid = (grid or EvalGrid()).validate()
+    started = time.perf_counter()
+    loaded = load_run(ws, run, str(resolve_device(device)))
+    evaluator = Evaluator(ws, loaded, split, grid, batch_size)
+    run_id = loaded.ref.id
+    keep = evaluator.clean.image_ok
+    metric_rows, predictions, topk = [], [], []
+    clean_concepts = None
+    conditions = evaluator.conditions()
+    concept_sets = [loaded.trained.inputs.concepts]
+    with progress_bar(f"evaluate {run_id}", len(conditions)) as bar:
+        for condition in conditions:
+            scored = evaluator.score(condition)
+            if clean_concepts is None:
+                clean_concepts = scored.predictions.concepts
+            metric_rows += metric_rows_of(run_id, split, scored, clean_concepts, keep, grid.ks)
+            predictions.append(prediction_table(run_id, split, scored))
+            topk.append(topk_table(run_id, split, scored, keep, max(grid.ks)))
+            concept_sets.append(scored.concept_set)
+            bar.update(0, advance=1, rate=condition.name)
+    seconds = time.perf_counter() - started
+    res.publish(
+        ws,
+        {
+            "metrics": metric_rows,
+            "predictions": pa.concat_tables(predictions),
+            "concept_topk": pa.concat_tables(topk),
+            "concepts": concept_rows(ws, concept_sets),
+            "runs": [run_row(ws, loaded, split, seconds)],
+        },
+    )
+    log.info("evaluated run %s on %s: %d conditions", run_id, split, len(conditions))
+    return RunEvaluation(
+        run_id,
+        loaded.saved.get("stage", ""),
+        split,
+        seconds,
+        loaded.trained.inputs.clip_untrained,
+        headline(metric_rows, grid.ks[0]),
+    )
+
+
+def evaluate(
+    ws: Workspace,
+    *,
+    runs: Sequence[str] | None = None,
+    split: str = DEFAULT_SPLIT,
+    grid: EvalGrid | None = None,
+    device: str = "cpu",
+    batch_size: int = 4,
+) -> list[RunEvaluation]:
+    """Evaluate the given runs, or the newest DCG and DRIVE runs when none is given."""
+    grid = (grid or EvalGrid()).validate()
+    chosen = list(runs) if runs else latest_runs(ws)
+    for ref in chosen:
+        run_layout.find_run(ws, ref)  # an unknown id fails before any work
+    return [
+        evaluate_run(ws, ref, split=split, grid=grid, device=device, batch_size=batch_size)
+        for ref in chosen
+    ]
