@@ -104,6 +104,26 @@ def test_a_segment_under_two_chunks_of_a_zip_is_a_duplicate_like_in_a_dir(raw_tr
     assert [(s["segment_id"], s["chunk"]) for s in _segments(result)] == [(sid, 1)]
 
 
+# Finding: a segment folder not named by a number was dropped without a word ("²" passed).
+
+
+@pytest.mark.parametrize("source", ["dir", "zip"])
+def test_a_segment_folder_not_named_by_a_number_is_a_rejection_row(raw_tree, tmp_path, source):
+    root = tmp_path / "tree"
+    kept = _clone(_good(raw_tree), root, 0)
+    names = {"x1": _clone(_good(raw_tree), root, 1), "\u00b2": _clone(_good(raw_tree), root, 2)}
+    for name, folder in names.items():
+        folder.rename(folder.with_name(name))
+    path = root if source == "dir" else factories.zip_tree(root, tmp_path / "Chunk_1.zip")
+    result = prepare(Workspace(tmp_path / "ws"), source=SourceSpec(source, path), config=SMALL)
+    assert [s["segment_id"] for s in _segments(result)] == [f"{kept.parent.name}/0"]
+    rejects = _rejects(result)
+    for name, folder in names.items():
+        reason, detail = rejects[f"{folder.parent.name}/{name}"]
+        assert reason == "bad_segment_name" and "ASCII digits" in detail
+    assert result.rejected == {"bad_segment_name": 2}
+
+
 # Finding: zip member names with backslash separators.
 
 

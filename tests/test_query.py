@@ -110,3 +110,14 @@ def test_json_refuses_repeated_column_names_instead_of_dropping_one(ws):
     with pytest.raises(UsageError, match="a appears more than once"):
         format_result(found, "json")
     assert format_result(found, "csv").splitlines() == ["a,a,b", "1,2,3"]
+
+
+@pytest.mark.parametrize("command", [["query", "select 1"], ["report"]])
+def test_a_workspace_without_results_exits_3_naming_it(tmp_path, command):
+    typo = tmp_path / "TYPO"
+    result = runner.invoke(app, ["--workspace", str(typo), *command])
+    assert result.exit_code == 3, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: no evaluation results yet")
+    assert str(typo) in lines[0].replace("\n", "")
+    assert not typo.exists()

@@ -10,6 +10,8 @@ HUB_REPO_ID = "commaai/comma2k19"
 HUB_REPO_TYPE = "dataset"
 CHUNK_FILE_RE = re.compile(r"^(?:raw_data/)?Chunk_(\d+)\.zip$")
 CHUNK_DIR_RE = re.compile(r"^Chunk_(\d+)$")
+# A segment folder is named by its number in ASCII digits (str.isdigit also accepts "²").
+SEGMENT_NAME_RE = re.compile(r"[0-9]+")
 
 VIDEO = "video.hevc"
 FRAME_TIMES = "global_pose/frame_times"

@@ -95,18 +95,39 @@ def discover_dir_with_duplicates(root: Path) -> tuple[list[SegmentRef], list[Rej
     if not root.is_dir():
         raise InputDataError(f"{root} is not a folder")
     folders: dict[str, SegmentRef] = {}
+    misnamed: dict[str, Rejection] = {}
     for marker in SEGMENT_MARKERS:
         for path in root.rglob(marker):
             folder = path.parent
             parts = folder.relative_to(root.parent).parts
-            if len(parts) >= 2 and parts[-1].isdigit():
+            if len(parts) < 2:
+                continue
+            if is_segment_name(parts[-1]):
                 folders.setdefault(str(folder), _ref(parts, str(folder), ""))
-    if not folders:
+            else:
+                misnamed.setdefault(str(folder), bad_segment_name(parts, str(folder)))
+    if not folders and not misnamed:
         raise InputDataError(
             f"{root} is not a Comma2k19 tree: no segment folders "
             "(<dongle>|<route>/<segment>/ holding video.hevc or global_pose/)"
         )
-    return _one_per_segment(folders)
+    refs, duplicates = _one_per_segment(folders)
+    return refs, [misnamed[k] for k in sorted(misnamed)] + duplicates
+
+
+def is_segment_name(name: str) -> bool:
+    """True for a segment folder name: a number in ASCII digits."""
+    return layout.SEGMENT_NAME_RE.fullmatch(name) is not None
+
+
+def bad_segment_name(parts: tuple[str, ...], location: str) -> Rejection:
+    """The rejection of a folder that holds segment files but is not named by a number."""
+    return Rejection(
+        f"{parts[-2]}/{parts[-1]}",
+        "bad_segment_name",
+        f"{location}: segment folders are named by their number in ASCII digits, "
+        f"not {parts[-1]!r}",
+    )
 
 
 def _location(ref: SegmentRef) -> str:
@@ -149,18 +170,23 @@ def discover_zip(path: Path) -> tuple[list[SegmentRef], list[Rejection]]:
         raise InputDataError(f"{path} is truncated or not a zip archive ({exc})") from None
     found: dict[str, SegmentRef] = {}
     unsafe = []
+    misnamed: dict[str, Rejection] = {}
     for name in names:
         if is_unsafe_member(name):
             unsafe.append(Rejection(name, "unsafe_member_name", "absolute path or '..' in a zip"))
             continue
         parts = _segment_parts(member_path(name).parts)
-        if parts and parts[-1].isdigit():
-            prefix = "/".join(parts) + "/"
+        if not parts:
+            continue
+        prefix = "/".join(parts) + "/"
+        if is_segment_name(parts[-1]):
             found.setdefault(prefix, _ref(parts, str(path), prefix))
-    if not found:
+        else:
+            misnamed.setdefault(prefix, bad_segment_name(parts, f"{path}:{prefix}"))
+    if not found and not misnamed:
         raise InputDataError(f"{path} holds no Comma2k19 segments")
     refs, duplicates = _one_per_segment(found)
-    return refs, unsafe + duplicates
+    return refs, unsafe + [misnamed[k] for k in sorted(misnamed)] + duplicates
 
 
 class SegmentFiles:
