@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import math
 import os
@@ -383,3 +384,28 @@ def test_a_rewritten_split_drops_the_shards_of_an_interrupted_finalize(tmp_path)
     (data / "test-00000-of-00001.parquet").write_bytes(b"other split")
     assert write_split(data, "train", []) == []
     assert sorted(p.name for p in data.iterdir()) == ["test-00000-of-00001.parquet"]
+
+
+# Finding: libav's own messages reached stderr beside the (right) rejection.
+
+
+def test_libav_messages_stay_out_of_the_log_even_when_its_logging_is_on(raw_tree, caplog):
+    import av.logging
+
+    from pipeline.comma2k19.segment import SegmentDataError
+    from pipeline.prepare.video import decode_selected
+
+    damaged = bytearray((_good(raw_tree) / layout.VIDEO).read_bytes())
+    for i in np.random.default_rng(0).integers(200, len(damaged), 40):
+        damaged[i] ^= 0xFF
+    options = {"size": 32, "mode": "squash", "quality": 90}
+    av.logging.set_level(av.logging.VERBOSE)  # as a library or a user may have set it
+    try:
+        with caplog.at_level("DEBUG"):
+            decode_selected(io.BytesIO(bytes(damaged)), {0}, **options)
+            with pytest.raises(SegmentDataError, match="corrupt_video"):
+                decode_selected(io.BytesIO(np.random.default_rng(1).bytes(1 << 16)), {0}, **options)
+        assert av.logging.get_level() == av.logging.VERBOSE  # restored afterwards
+    finally:
+        av.logging.set_level(None)
+    assert not [r for r in caplog.records if r.name.startswith("libav")], caplog.text

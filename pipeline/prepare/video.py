@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import zipfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import BinaryIO
 
 import av
+import av.logging
 import cv2
 import numpy as np
 
@@ -64,28 +67,52 @@ def decode_selected(
         bgr = frame.to_ndarray(format="bgr24")
         jpegs[index] = encode_jpeg(resize_frame(bgr, size, mode), quality)
 
-    try:
-        with av.open(video, format="hevc") as container:
-            stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
-            stream.codec_context.thread_count = threads
-            for frame in container.decode(stream):
-                if decoded in wanted:
-                    keep(frame, decoded)
-                last = frame
-                decoded += 1
-    except (av.FFmpegError, ValueError, IndexError) as exc:
-        raise SegmentDataError(
-            "corrupt_video", f"HEVC decode failed after {decoded} frames ({exc})"
-        ) from None
-    except (OSError, zipfile.BadZipFile) as exc:  # the stream's bytes could not be read
-        raise SegmentDataError(
-            "corrupt_video",
-            f"reading the HEVC stream failed after {decoded} frames ({exc})",
-            read_error=True,
-        ) from None
+    with quiet_libav() as logs:
+        try:
+            with av.open(video, format="hevc") as container:
+                stream = container.streams.video[0]
+                stream.thread_type = "AUTO"
+                stream.codec_context.thread_count = threads
+                for frame in container.decode(stream):
+                    if decoded in wanted:
+                        keep(frame, decoded)
+                    last = frame
+                    decoded += 1
+        except (av.FFmpegError, ValueError, IndexError) as exc:
+            raise SegmentDataError(
+                "corrupt_video",
+                f"HEVC decode failed after {decoded} frames ({exc}){libav_note(logs)}",
+            ) from None
+        except (OSError, zipfile.BadZipFile) as exc:  # the stream's bytes could not be read
+            raise SegmentDataError(
+                "corrupt_video",
+                f"reading the HEVC stream failed after {decoded} frames ({exc})",
+                read_error=True,
+            ) from None
     if decoded == 0:
-        raise SegmentDataError("corrupt_video", "the HEVC stream holds no decodable frame")
+        raise SegmentDataError(
+            "corrupt_video", f"the HEVC stream holds no decodable frame{libav_note(logs)}"
+        )
     if decoded - 1 not in jpegs:
         keep(last, decoded - 1)
     return DecodedFrames(jpegs, decoded)
+
+
+@contextlib.contextmanager
+def quiet_libav() -> Iterator[list]:
+    """Keep FFmpeg's own log off stderr, whatever level was set; its errors are collected.
+
+    A damaged stream is a rejection whose detail quotes libav's last error (`libav_note`).
+    """
+    previous = av.logging.get_level()
+    av.logging.set_level(av.logging.ERROR)
+    try:
+        with av.logging.Capture(local=False) as logs:
+            yield logs
+    finally:
+        av.logging.set_level(previous)
+
+
+def libav_note(logs: list) -> str:
+    """'; libav: <its last message>' for a rejection detail, or nothing."""
+    return f"; libav: {logs[-1][2].strip()}" if logs else ""
