@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 from typer.testing import CliRunner
 
-from pipeline.cli import app
+from pipeline.cli import app, main
 from pipeline.cli.common import OS_ERROR_EXIT
 
 runner = CliRunner()
@@ -25,3 +26,36 @@ def test_exporting_onto_a_folder_is_one_line(tmp_path):
     )
     assert result.exit_code == OS_ERROR_EXIT, result.output
     assert "Is a directory" in result.output and "/tmp" in result.output
+
+
+def _main(capsys, *argv: str) -> tuple[int, str, str]:
+    """Run the console-script entry point; its exit code, stdout and stderr."""
+    with pytest.raises(SystemExit) as done:
+        main(list(argv))
+    out, err = capsys.readouterr()
+    return done.value.code, out, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["train", "--epochs", "abc"], "Invalid value for '--epochs'"),
+        (["prepare", "--bogus"], "No such option: --bogus"),
+        (["nosuch"], "No such command 'nosuch'"),
+        (["query"], "Missing argument"),
+        (["prepare", "--chunks", "a,b"], "--chunks"),
+    ],
+)
+def test_a_parse_error_is_one_line_with_exit_2(tmp_path, capsys, argv, needle):
+    code, out, err = _main(capsys, "--workspace", str(tmp_path / "ws"), *argv)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], err
+    assert "--help" in lines[0] and "╭" not in err and not out
+
+
+def test_the_entry_point_keeps_help_and_exit_codes(tmp_path, capsys):
+    code, out, _ = _main(capsys, "--help")
+    assert code == 0 and "prepare" in out
+    code, _, err = _main(capsys, "--workspace", str(tmp_path / "ws"), "query", "select 1")
+    assert code == 3 and len(err.strip().splitlines()) == 1

@@ -58,7 +58,7 @@ def evaluate_command(
     device: str = typer.Option("cpu", help="auto | cpu | cuda."),
     batch_size: int = typer.Option(4, help="Segments per batch."),
 ) -> None:
-    """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet."""
+    """Evaluate runs clean and under P1/P2/P3/PGD; write the results tables."""
     from training.evaluate.grid import EvalGrid
     from training.evaluate.stage import evaluate
 
