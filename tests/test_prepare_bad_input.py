@@ -409,3 +409,25 @@ def test_libav_messages_stay_out_of_the_log_even_when_its_logging_is_on(raw_tree
     finally:
         av.logging.set_level(None)
     assert not [r for r in caplog.records if r.name.startswith("libav")], caplog.text
+
+
+# Finding: a rejection detail named --max-frame-mismatch, which was not an option.
+
+
+def test_every_option_a_prepare_message_names_is_a_real_option():
+    import re
+
+    import typer.main
+
+    from pipeline.cli import app
+
+    command = typer.main.get_command(app)
+    real = {
+        o for c in ("prepare", "prepare-merge") for p in command.commands[c].params for o in p.opts
+    }
+    sources = [Path(fmt.__file__).parent, Path(layout.__file__).parent]
+    named = set()
+    for path in (p for folder in sources for p in folder.glob("*.py")):
+        named |= set(re.findall(r"(--[a-z][a-z-]*[a-z])(?![a-z*-])", path.read_text()))
+    assert named and named <= real, sorted(named - real)
+    assert "--max-frame-mismatch" in named

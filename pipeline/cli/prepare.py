@@ -52,6 +52,10 @@ def prepare_command(
     lead_lateral_m: float = typer.Option(DEFAULTS.lead_lateral_m, help="Lead lane half-width."),
     lead_max_age_s: float = typer.Option(DEFAULTS.lead_max_age_s, help="Max radar track age."),
     can_max_gap_s: float = typer.Option(DEFAULTS.can_max_gap_s, help="Max CAN sample gap."),
+    max_frame_mismatch: int = typer.Option(
+        DEFAULTS.max_frame_mismatch,
+        help="Reject segments with this many fewer decoded frames than frame times.",
+    ),
     max_frame_offset_s: float = typer.Option(
         DEFAULTS.max_frame_offset_s, help="Reject segments whose kept frame is this far off grid."
     ),
@@ -77,6 +81,7 @@ def prepare_command(
         lead_lateral_m=lead_lateral_m,
         lead_max_age_s=lead_max_age_s,
         can_max_gap_s=can_max_gap_s,
+        max_frame_mismatch=max_frame_mismatch,
         max_frame_offset_s=max_frame_offset_s,
         max_zero_speed_share=max_zero_speed_share,
         max_no_lead_share=max_no_lead_share,

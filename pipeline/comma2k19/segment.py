@@ -125,8 +125,7 @@ def bad_segment_name(parts: tuple[str, ...], location: str) -> Rejection:
     return Rejection(
         f"{parts[-2]}/{parts[-1]}",
         "bad_segment_name",
-        f"{location}: segment folders are named by their number in ASCII digits, "
-        f"not {parts[-1]!r}",
+        f"{location}: segment folders are named by their number in ASCII digits, not {parts[-1]!r}",
     )
 
 

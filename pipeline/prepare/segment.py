@@ -52,6 +52,8 @@ class PrepareConfig:
             return bad
         if not 0 < self.fps <= layout.VIDEO_FPS:
             bad.append(f"--fps must be in (0, {layout.VIDEO_FPS:g}], got {self.fps}")
+        if self.max_frame_mismatch < 0:
+            bad.append(f"--max-frame-mismatch must be >= 0, got {self.max_frame_mismatch}")
         if self.segment_steps < 1:
             bad.append(f"--segment-steps must be >= 1, got {self.segment_steps}")
         if not 1 <= self.min_steps <= self.segment_steps:
