@@ -42,7 +42,7 @@ def _main(capsys, *argv: str) -> tuple[int, str, str]:
         (["train", "--epochs", "abc"], "Invalid value for '--epochs'"),
         (["prepare", "--bogus"], "No such option: --bogus"),
         (["nosuch"], "No such command 'nosuch'"),
-        (["query"], "Missing argument"),
+        (["query", "select 1", "--format"], "requires an argument"),
         (["prepare", "--chunks", "a,b"], "--chunks"),
     ],
 )
@@ -59,3 +59,14 @@ def test_the_entry_point_keeps_help_and_exit_codes(tmp_path, capsys):
     assert code == 0 and "prepare" in out
     code, _, err = _main(capsys, "--workspace", str(tmp_path / "ws"), "query", "select 1")
     assert code == 3 and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("source", ["zip", "dir"])
+def test_a_missing_path_is_not_found_exit_3(tmp_path, source):
+    missing = tmp_path / f"missing.{source}"
+    args = ["--workspace", str(tmp_path / "ws"), "prepare", "--source", source]
+    result = runner.invoke(app, [*args, "--path", str(missing)])
+    assert result.exit_code == 3, result.output
+    assert result.output.strip().splitlines() == [
+        f"error: {missing}: no such " + ("file" if source == "zip" else "folder")
+    ]

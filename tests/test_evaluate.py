@@ -236,7 +236,9 @@ def test_cli_evaluate_then_query(etoy):
     assert result.exit_code == 0, result.output
     assert f"evaluated: run {etoy.dcg}" in result.output
     query = "select count(*) as n from metrics where perturbation='p1'"
-    found = runner.invoke(app, ["--workspace", str(etoy.ws.root), "query", query, "-f", "csv"])
+    found = runner.invoke(
+        app, ["--workspace", str(etoy.ws.root), "query", query, "--format", "csv"]
+    )
     assert found.exit_code == 0 and int(found.output.split()[1]) > 0
 
 

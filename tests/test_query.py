@@ -38,7 +38,7 @@ def test_select_in_each_format(ws):
         {"run_id": DCG, "n": expected},
         {"run_id": DRIVE, "n": expected},
     ]
-    as_csv = _query(ws, sql, "-f", "csv")
+    as_csv = _query(ws, sql, "--format", "csv")
     assert as_csv.output.splitlines() == ["run_id,n", f"{DCG},{expected}", f"{DRIVE},{expected}"]
     table = _query(ws, sql)
     lines = table.output.splitlines()
@@ -121,3 +121,32 @@ def test_a_workspace_without_results_exits_3_naming_it(tmp_path, command):
     assert len(lines) == 1 and lines[0].startswith("error: no evaluation results yet")
     assert str(typo) in lines[0].replace("\n", "")
     assert not typo.exists()
+
+
+def test_sql_from_a_file_or_stdin_may_start_with_a_comment(ws, tmp_path):
+    sql = "-- runs per stage\nselect stage, count(*) as n from runs group by stage order by stage"
+    path = tmp_path / "q.sql"
+    path.write_text(sql)
+    from_file = _query(ws, "-f", str(path), "--format", "csv")
+    assert from_file.exit_code == 0, from_file.output
+    assert from_file.output.splitlines() == ["stage,n", "dcg,1", "drive,1"]
+    from_stdin = runner.invoke(
+        app, ["--workspace", str(ws.root), "query", "-", "--format", "csv"], input=sql
+    )
+    assert from_stdin.exit_code == 0 and from_stdin.output == from_file.output
+
+
+@pytest.mark.parametrize(
+    ("args", "code", "needle"),
+    [
+        (["-f", "missing.sql"], 3, "no such file"),
+        (["select 1", "-f", "q.sql"], 2, "one of them"),
+        ([], 2, "one of them"),
+    ],
+)
+def test_sql_sources_are_checked(ws, tmp_path, monkeypatch, args, code, needle):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "q.sql").write_text("select 1")
+    result = _query(ws, *args)
+    assert result.exit_code == code and needle in result.output
+    assert len(result.output.strip().splitlines()) == 1

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 from pipeline.cli.app import app
@@ -91,13 +93,18 @@ def evaluate_command(
 @handles_errors
 def query_command(
     ctx: typer.Context,
-    sql: str = typer.Argument(..., help="A SELECT over the results views."),
-    format: str = typer.Option("table", "--format", "-f", help="table | csv | json."),
+    sql: str | None = typer.Argument(
+        None, help="A SELECT over the results views; '-' reads it from stdin."
+    ),
+    file: Path | None = typer.Option(
+        None, "--file", "-f", help="Read the SQL from a file (for long queries or -- comments)."
+    ),
+    format: str = typer.Option("table", "--format", help="table | csv | json."),
 ) -> None:
     """Read-only SQL (DuckDB) over the results tables."""
     from pipeline.results.query import format_result, run_query
 
-    text = format_result(run_query(workspace_of(ctx), sql), format)
+    text = format_result(run_query(workspace_of(ctx), sql=sql, file=file), format)
     typer.echo(text)
 
 

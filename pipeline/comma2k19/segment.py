@@ -18,7 +18,7 @@ from typing import BinaryIO
 import numpy as np
 
 from pipeline.comma2k19 import layout
-from pipeline.core.errors import InputDataError
+from pipeline.core.errors import InputDataError, NotFoundError
 
 SEGMENT_MARKERS = ("global_pose", "processed_log", layout.VIDEO)
 # What reading a file or a zip member raises when its bytes cannot be read (bad CRC-32, a
@@ -92,6 +92,8 @@ def discover_dir(root: Path) -> list[SegmentRef]:
 
 def discover_dir_with_duplicates(root: Path) -> tuple[list[SegmentRef], list[Rejection]]:
     """Segment folders under root, one per segment id; later copies of an id are rejections."""
+    if not root.exists():
+        raise NotFoundError(f"{root}: no such folder")
     if not root.is_dir():
         raise InputDataError(f"{root} is not a folder")
     folders: dict[str, SegmentRef] = {}
@@ -164,7 +166,7 @@ def discover_zip(path: Path) -> tuple[list[SegmentRef], list[Rejection]]:
         with zipfile.ZipFile(path) as archive:
             names = archive.namelist()
     except FileNotFoundError:
-        raise InputDataError(f"{path}: no such file") from None
+        raise NotFoundError(f"{path}: no such file") from None
     except (zipfile.BadZipFile, OSError) as exc:
         raise InputDataError(f"{path} is truncated or not a zip archive ({exc})") from None
     found: dict[str, SegmentRef] = {}

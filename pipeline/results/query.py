@@ -11,14 +11,17 @@ import csv
 import io
 import json
 import math
+import sys
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
-from pipeline.core.errors import UsageError
+from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as results
 
 FORMATS = ("table", "csv", "json")
+STDIN = "-"
 MAX_CELL = 60
 
 
@@ -49,13 +52,32 @@ def _statements(con, sql: str) -> list:
     return statements
 
 
-def run_query(ws: Workspace, sql: str) -> QueryResult:
-    """Run SELECT statements over the results views; the last statement's rows come back."""
+def sql_text(sql: str | None = None, file: Path | None = None) -> str:
+    """The SQL to run: the argument, stdin for '-', or a file's text (exactly one of them)."""
+    if (sql is None) == (file is None):
+        raise UsageError("give the SQL as an argument, '-' for stdin, or --file FILE (one of them)")
+    if file is None:
+        return sys.stdin.read() if sql == STDIN else sql
+    try:
+        return file.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise NotFoundError(f"--file {file}: no such file") from None
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"--file {file} is not UTF-8 text ({exc.reason})") from None
+
+
+def run_query(ws: Workspace, sql: str | None = None, *, file: Path | None = None) -> QueryResult:
+    """Run SELECT statements over the results views; the last statement's rows come back.
+
+    The SQL comes from `sql`, stdin (sql '-') or `file`, so a query that starts with a `--`
+    comment or is too long for an argument can still be given.
+    """
     import duckdb
 
+    text = sql_text(sql, file)
     con = results.connect(ws)
     try:
-        statements = _statements(con, sql)
+        statements = _statements(con, text)
         refused = [s for s in statements if s.type != duckdb.StatementType.SELECT]
         if refused:
             kind = refused[0].type.name
