@@ -1,5 +1,5 @@
-"""`python -m pipeline.cli`: the same entry point as the `pipeline` script."""
+"""`python -m pipeline.cli`: the same command line as the `pipeline` script."""
 
-from pipeline.cli.app import main
+from pipeline.cli import main
 
 main()
