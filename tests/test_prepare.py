@@ -351,7 +351,7 @@ def test_all_rejected_is_a_one_line_error(raw_tree, tmp_path):
         ],
     )
     assert out.exit_code == InputDataError.exit_code
-    assert "every segment was rejected (missing_array)" in out.output
+    assert "every segment was rejected (1 missing_array)" in out.output
 
 
 def _cut_frame_times(d: Path) -> None:

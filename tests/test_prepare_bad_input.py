@@ -431,3 +431,34 @@ def test_every_option_a_prepare_message_names_is_a_real_option():
         named |= set(re.findall(r"(--[a-z][a-z-]*[a-z])(?![a-z*-])", path.read_text()))
     assert named and named <= real, sorted(named - real)
     assert "--max-frame-mismatch" in named
+
+
+# Finding: a short synthetic prepare rejected every segment as too_few_steps without saying
+# which option to change.
+
+
+def test_when_every_segment_is_rejected_the_error_counts_reasons_and_names_the_option(
+    raw_tree, tmp_path
+):
+    from pipeline.core.errors import InputDataError
+    from pipeline.prepare.stage import all_rejected_message
+
+    config = PrepareConfig()  # --min-steps 240: the 4 s segments give 16 steps
+    with pytest.raises(InputDataError) as caught:
+        prepare(Workspace(tmp_path / "ws"), source=SourceSpec("dir", raw_tree), config=config)
+    message = str(caught.value)
+    assert message.startswith("every segment was rejected (4 too_few_steps)")
+    assert "16 steps at --fps 4, under --min-steps 240; lower --min-steps" in message
+    assert "--seconds" not in message and "\n" not in message
+
+    rejects = [
+        {"segment_id": "a/0", "reason": "too_few_steps", "steps": 32, "detail": ""},
+        {"segment_id": "b/0", "reason": "zero_speed", "detail": ""},
+        {"segment_id": "c/0", "reason": "zero_speed", "detail": ""},
+    ]
+    synthetic = all_rejected_message(rejects, config, {"source": "synthetic"})
+    assert "(1 too_few_steps, 2 zero_speed)" in synthetic
+    assert "lower --min-steps (it defaults to --segment-steps) or --seconds" in synthetic
+    assert "zero_speed: raise --max-zero-speed-share" in synthetic
+    broken = [{"segment_id": "d/0", "reason": "corrupt_video", "detail": "no frame"}]
+    assert all_rejected_message(broken, config, {}).endswith("first: d/0: no frame")
