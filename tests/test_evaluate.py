@@ -372,3 +372,21 @@ def test_summary_columns_stay_apart_after_long_names():
     lines = RunEvaluation("r", "dcg", "test", 1.0, True, {"clean": figures}).lines()
     assert lines[0].split() == ["condition", "overlap@10", "teacher_overlap@10"]
     assert lines[1].split() == ["clean", "0.5000", "0.2500"]
+
+
+def test_the_default_k_is_capped_at_the_runs_concept_count(etoy):
+    evaluate_run(etoy.ws, etoy.dcg, grid=EvalGrid(p1=(0.08,), p2=(), p3=(), pgd=False))
+    ks = {r["k"] for r in _metrics(etoy.ws) if r["k"] is not None}
+    assert ks == {8}  # the toy set has 8 concepts, under the default 10
+
+
+def test_a_k_the_runs_cannot_have_fails_before_any_model_loads(etoy, monkeypatch):
+    from training.evaluate import stage
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("a model was loaded before the k check")
+
+    monkeypatch.setattr(stage, "load_run", no_work)
+    with pytest.raises(UsageError, match=r"--k 9 is outside 1\.\.8"):
+        evaluate(etoy.ws, runs=[etoy.dcg, etoy.drive], grid=EvalGrid(ks=(9,)))
+    assert not res.results_dir(etoy.ws).exists()

@@ -141,3 +141,14 @@ def test_bad_settings_files_are_one_line_errors(tmp_path: Path) -> None:
         assert message in result.output and "Traceback" not in result.output, name
     missing = invoke(tmp_path / "ws", "--config", str(tmp_path / "nope.json"))
     assert missing.exit_code == 2 and "cannot read it" in missing.output
+
+
+def test_stage_all_checks_drives_k_before_dcg_trains(tmp_path: Path) -> None:
+    toy = toy_workspace(tmp_path / "ws")
+    common = ["--embeddings", toy.embeddings, "--concepts", toy.concepts, *TINY]
+    result = invoke(toy.ws.root, "--stage", "all", *common, "--k1", "20", "--k2", "5")
+    assert result.exit_code == 2, result.output
+    assert result.output.strip().splitlines() == [
+        "error: --k1 20 / --k2 5: k cannot exceed the concept set's 8 concepts"
+    ]
+    assert toy.ws.manifests(runs.KIND) == []  # DCG never trained

@@ -13,10 +13,13 @@ from typing import Any
 
 from pipeline.core.errors import UsageError
 from pipeline.core.workspace import Workspace
+from pipeline.embed.readers import load_text_embeddings
+from training import runs
 from training.dcg.config import DCGConfig
-from training.dcg.train import RunResult, train_dcg
+from training.dcg.train import RunResult, read_saved, train_dcg
 from training.drive.config import DriveConfig
 from training.drive.train import DriveResult, train_drive
+from training.inputs import resolve_inputs
 from training.settings import RUN_DEFAULTS, STAGES, Settings, read_settings, stage_configs
 
 DRIVE_SUFFIX = "-drive"
@@ -42,7 +45,11 @@ def train_all(
     name: str | None = None,
     drive_name: str | None = None,
 ) -> TrainOutcome:
-    """Train DCG, then DRIVE from that run; names default to NAME and NAME-drive."""
+    """Train DCG, then DRIVE from that run; names default to NAME and NAME-drive.
+
+    DRIVE's settings, and its k against the concept set, are checked before DCG trains.
+    """
+    drive.validate(_planned_concepts(ws, dataset, embeddings, concepts, resume))
     first = train_dcg(
         ws,
         dataset=dataset,
@@ -56,6 +63,18 @@ def train_all(
         drive_name = f"{name}{DRIVE_SUFFIX}"
     second = train_drive(ws, from_run=first.run_id, config=drive, name=drive_name)
     return TrainOutcome(first, second)
+
+
+def _planned_concepts(
+    ws: Workspace, dataset: str | None, embeddings: str | None, concepts: str, resume: str | None
+) -> int:
+    """How many concepts the DCG run will score, from its inputs' text cache (no training)."""
+    if resume is not None:
+        text_id = read_saved(runs.find_run(ws, resume).path).inputs.text_embeddings
+    else:
+        inputs = resolve_inputs(ws, dataset=dataset, embeddings=embeddings, concepts=concepts)
+        text_id = inputs.text_embeddings
+    return load_text_embeddings(ws, text_id).shape[0]
 
 
 def train(

@@ -54,7 +54,9 @@ def evaluate_command(
         None, help="PGD radius (default: the run's training eps, else 0.08)."
     ),
     k: str | None = typer.Option(
-        None, help="Top-k sizes for the overlap, comma-separated (default: 10)."
+        None,
+        help="Top-k sizes for the overlap, comma-separated (default: 10, capped at the run's "
+        "concept count).",
     ),
     seed: int = typer.Option(0, help="Seed of the P3 draws and the PGD start."),
     device: str = typer.Option("cpu", help="auto | cpu | cuda."),

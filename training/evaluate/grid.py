@@ -6,6 +6,7 @@ from dataclasses import dataclass, replace
 
 from pipeline.core.errors import UsageError
 from pipeline.results import tables as res
+from training.evaluate.metrics import check_k
 from training.evaluate.perturbations import (
     DEFAULT_P1,
     DEFAULT_P2,
@@ -37,7 +38,7 @@ class EvalGrid:
     p3_draws: int = DEFAULT_P3_DRAWS
     pgd: bool = True
     pgd_eps: float | None = None
-    ks: tuple[int, ...] = DEFAULT_K
+    ks: tuple[int, ...] | None = None  # None: DEFAULT_K, capped at each run's concept count
     seed: int = 0
     p2_mode: str = P2_SWAP
 
@@ -47,7 +48,7 @@ class EvalGrid:
             raise UsageError(f"--p2 mode {self.p2_mode!r}: must be one of {', '.join(P2_MODES)}")
         if self.p3 and self.p3_draws < 1:
             raise UsageError(f"--p3-draws {self.p3_draws}: must be at least 1")
-        if not self.ks or min(self.ks) < 1:
+        if self.ks is not None and (not self.ks or min(self.ks) < 1):
             raise UsageError("--k needs one or more sizes >= 1, e.g. --k 10 or --k 5,10")
         pgd_eps = self.pgd_eps
         if pgd_eps is not None:
@@ -58,8 +59,15 @@ class EvalGrid:
             p2=check_levels("p2", self.p2),
             p3=check_levels("p3", self.p3),
             pgd_eps=pgd_eps,
-            ks=tuple(sorted(set(self.ks))),
+            ks=None if self.ks is None else tuple(sorted(set(self.ks))),
         )
+
+    def for_run(self, concepts: int) -> EvalGrid:
+        """The grid for a run over this many concepts: the default k capped, a given k checked."""
+        if self.ks is None:
+            return replace(self, ks=tuple(sorted({min(k, concepts) for k in DEFAULT_K})))
+        check_k(self.ks, concepts)
+        return self
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,6 @@ from training.data import SplitData
 from training.dcg.config import config_from_dict
 from training.dcg.train import TrainedModel, load_data, load_trained, read_saved, train_dcg
 from training.evaluate.grid import P2_RETRAIN, Condition, EvalGrid
-from training.evaluate.metrics import check_k
 from training.evaluate.perturbations import (
     adversarial_images,
     attack_config,
@@ -112,11 +111,11 @@ class Evaluator:
     """Scores one loaded run under every condition of a grid."""
 
     def __init__(self, ws: Workspace, run: LoadedRun, split: str, grid: EvalGrid, batch_size: int):
-        self.ws, self.run, self.split, self.grid, self.batch_size = ws, run, split, grid, batch_size
         self.model = run.trained.model
+        grid = grid.for_run(self.model.spec.concepts)
+        self.ws, self.run, self.split, self.grid, self.batch_size = ws, run, split, grid, batch_size
         self.inputs = run.trained.inputs
         self.max_steps = self.model.spec.max_steps
-        check_k(grid.ks, self.model.spec.concepts)
         self.p2_sets = perturbed_sets(ws, self.inputs.concepts, grid.p2) if grid.p2 else {}
         self.p2_text = {
             rate: text_embeddings(ws, readers.text_cache_for(ws, self.inputs.embeddings, set_id))

@@ -20,6 +20,7 @@ import logging
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pyarrow as pa
 
@@ -27,8 +28,10 @@ from pipeline.core.devices import resolve_device
 from pipeline.core.errors import NotFoundError
 from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import Workspace
+from pipeline.embed import readers
 from pipeline.results import tables as res
 from training import runs as run_layout
+from training.dcg.train import read_saved
 from training.evaluate.grid import EvalGrid
 from training.evaluate.rows import (
     concept_rows,
@@ -98,6 +101,7 @@ def evaluate_run(
     started = time.perf_counter()
     loaded = load_run(ws, run, str(resolve_device(device)))
     evaluator = Evaluator(ws, loaded, split, grid, batch_size)
+    grid = evaluator.grid  # with the run's k sizes
     run_id = loaded.ref.id
     keep = evaluator.clean.image_ok
     metric_rows, predictions, topk = [], [], []
@@ -136,6 +140,12 @@ def evaluate_run(
     )
 
 
+def run_concepts(ws: Workspace, run_dir: Path) -> int:
+    """How many concepts a finished run scores (its text embeddings' rows), without its model."""
+    text_id = read_saved(run_dir).inputs.text_embeddings
+    return readers.load_text_embeddings(ws, text_id).shape[0]
+
+
 def evaluate(
     ws: Workspace,
     *,
@@ -148,8 +158,8 @@ def evaluate(
     """Evaluate the given runs, or the newest DCG and DRIVE runs when none is given."""
     grid = (grid or EvalGrid()).validate()
     chosen = list(runs) if runs else latest_runs(ws)
-    for ref in chosen:
-        run_layout.find_run(ws, ref)  # an unknown id fails before any work
+    for ref in chosen:  # an unknown id or a k the run cannot have fails before any work
+        grid.for_run(run_concepts(ws, run_layout.find_run(ws, ref).path))
     return [
         evaluate_run(ws, ref, split=split, grid=grid, device=device, batch_size=batch_size)
         for ref in chosen
