@@ -13,13 +13,12 @@ from typing import Any
 
 from pipeline.core.errors import UsageError
 from pipeline.core.workspace import Workspace
-from pipeline.embed.readers import load_text_embeddings
 from training import runs
 from training.dcg.config import DCGConfig
 from training.dcg.train import RunResult, read_saved, train_dcg
 from training.drive.config import DriveConfig
 from training.drive.train import DriveResult, train_drive
-from training.inputs import resolve_inputs
+from training.inputs import resolve_inputs, text_embeddings
 from training.settings import RUN_DEFAULTS, STAGES, Settings, read_settings, stage_configs
 
 DRIVE_SUFFIX = "-drive"
@@ -74,7 +73,7 @@ def _planned_concepts(
     else:
         inputs = resolve_inputs(ws, dataset=dataset, embeddings=embeddings, concepts=concepts)
         text_id = inputs.text_embeddings
-    return load_text_embeddings(ws, text_id).shape[0]
+    return text_embeddings(ws, text_id).shape[0]
 
 
 def train(
