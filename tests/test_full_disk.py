@@ -85,3 +85,21 @@ def test_train_on_a_full_disk_is_exit_8_not_a_torch_traceback(tmp_path, monkeypa
     assert "free space" in line
     if small.mounted:
         assert "No space left on device" in line
+
+
+def test_preallocation_without_fallocate_writes_the_holes_and_keeps_the_data(tmp_path, monkeypatch):
+    from pipeline.core.disk import preallocate
+
+    path = tmp_path / "a.npy"
+    array = np.lib.format.open_memmap(path, mode="w+", dtype=np.float16, shape=(4096, 64))
+    array[7] = 1.5
+    array.flush()
+
+    def unsupported(*_args):
+        raise OSError(errno.EOPNOTSUPP, os.strerror(errno.EOPNOTSUPP))
+
+    monkeypatch.setattr(os, "posix_fallocate", unsupported)
+    preallocate(path)
+    assert os.stat(path).st_blocks * 512 >= path.stat().st_size  # no holes left
+    again = np.load(path, mmap_mode="r")
+    assert float(again[7, 0]) == 1.5 and not again[8].any()

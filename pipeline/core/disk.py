@@ -35,13 +35,12 @@ def preallocate(path: Path) -> None:
 
 
 def _fill_holes(fh: BinaryIO, size: int) -> None:
-    """Write zeros over the all-zero blocks of a file (holes read as zeros, so nothing changes)."""
+    """Write every block back as read (holes read as zeros): the same bytes, all allocated."""
     for start in range(0, size, FILL_BLOCK):
         fh.seek(start)
         data = fh.read(FILL_BLOCK)
-        if not any(data):
-            fh.seek(start)
-            fh.write(data)
+        fh.seek(start)
+        fh.write(data)
     fh.flush()
     os.fsync(fh.fileno())
 
