@@ -13,10 +13,10 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.core.workspace import Workspace
-from tests.dataset_factory import make_dataset
-from tests.full_disk import FullDisk
+from tests.factories.dataset import make_dataset
+from tests.factories.disk import FullDisk
+from tests.factories.toy import toy_workspace
 from tests.test_train_cli import TINY
-from tests.test_train_data import toy_workspace
 
 runner = CliRunner()
 

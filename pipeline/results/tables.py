@@ -131,6 +131,7 @@ def condition_name(perturbation: str, level: float, draw: int = 0) -> str:
 
 
 def results_dir(ws: Workspace) -> Path:
+    """The workspace's results folder."""
     return ws.root / RESULTS_DIR
 
 
