@@ -6,6 +6,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.core.workspace import Workspace
+from pipeline.results import tables as res
 
 SMALL_CLIP = ["--scene-segments", "12", "--clip-epochs", "1"]
 
@@ -32,6 +33,6 @@ def test_demo_runs_every_stage_and_prints_both_tables(tmp_path):
     assert "(clip_untrained: true)" in checks[0] and "clip_untrained" not in checks[1]
     caches = ws.manifests("embeddings")  # image and text caches: all made with the trained CLIP
     assert caches and all(m.extra["clip_untrained"] is False for m in caches)
-    assert (tmp_path / "results" / "clip_check.parquet").is_file()
+    assert res.table_path(ws, "clip_check").is_file()
     assert "p1" in out.stdout.split("pipeline query")[1]
     assert (tmp_path / "results" / "report" / "report.md").is_file()
