@@ -7,6 +7,7 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
+from pipeline.results.report import CONTROL_ROW, ROW_A
 
 SMALL_CLIP = ["--scene-segments", "12", "--clip-epochs", "1"]
 
@@ -26,8 +27,18 @@ def test_demo_runs_every_stage_and_prints_both_tables(tmp_path):
     }
     assert len(runs) == 5  # DCG, DRIVE and the three ablation rows
     assert "| DCG |" in out.stdout and "| DRIVE |" in out.stdout
-    for row in ("| A |", "| A+Ci+Si |", "| A+Co+So |", "| all |"):
-        assert row in out.stdout
+    for row in (ROW_A, CONTROL_ROW, "A+Ci+Si", "A+Co+So", "all"):
+        assert f"| {row} |" in out.stdout
+    # P3 perturbs CLIP too, so even the DCG's concepts move (the paper's 0.301 / 0.325)
+    from pipeline.results.query import run_query
+
+    found = run_query(
+        ws,
+        "select max(m.value) from metrics m join runs r using (run_id) where r.stage = 'dcg' "
+        "and m.perturbation = 'p3' and m.metric = 'overlap'",
+    )
+    assert found.rows[0][0] < 1.0
+    assert "## Protocol" in (tmp_path / "results" / "report" / "report.md").read_text()
     checks = [line for line in out.stdout.splitlines() if line.startswith("clip check ")]
     assert len(checks) == 2 and "mean AUROC" in checks[1], out.stdout
     assert "(clip_untrained: true)" in checks[0] and "clip_untrained" not in checks[1]

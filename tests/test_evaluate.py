@@ -9,6 +9,7 @@ run fine-tuned from it. Tests copy it, so each starts without results.
 from __future__ import annotations
 
 import functools
+import json
 import shutil
 import tempfile
 from dataclasses import dataclass, replace
@@ -27,6 +28,7 @@ from pipeline.core.workspace import Workspace, artifact_id
 from pipeline.embed import cache, readers
 from pipeline.results import tables as res
 from tests.factories.toy import toy_identity, toy_model_extra, toy_workspace
+from training import runs as run_layout
 from training.dcg.config import preset_config
 from training.dcg.train import load_data, load_trained, train_dcg
 from training.drive.config import drive_config
@@ -40,7 +42,9 @@ runner = CliRunner()
 SMALL = {"train": 4, "validation": 2, "test": 2}
 STEPS = 20
 K = 3
-FAST = EvalGrid(p3_draws=2, ks=(K, 5))
+# The toy caches are not made by a loadable CLIP: P3 perturbs the run's own parameters here
+# (test_p3_clip covers the paper's scope with the tiny CLIP).
+FAST = EvalGrid(p3_draws=2, ks=(K, 5), p3_scope="head")
 
 
 @dataclass(frozen=True)
@@ -169,13 +173,11 @@ def test_grid_writes_every_condition_with_counts(etoy):
     data = load_data(etoy.ws, load_trained(etoy.ws, etoy.dcg).inputs, "test", 240)
     with_lead = int(np.isfinite(data.signals[:, 1]).sum())
     clean_distance = [r for r in rows if r["perturbation"] == "clean" and r["task"] == "distance"]
-    assert {r["metric"] for r in clean_distance} == {"mae", "bias", "mean_error", "rmse"}
+    assert {r["metric"] for r in clean_distance} == {"mae", "mean_error", "abs_mean_error", "rmse"}
     assert {r["n"] for r in clean_distance} == {with_lead} and with_lead < data.rows
     assert _value(rows, "clean", "angle", "mae") == pytest.approx(
         result.summary["clean"]["angle mae"]
     )
-    # DCG's g has no trained parameters: parameter noise cannot move its concepts
-    assert _value(rows, "p3", "concepts", "overlap", 0.03, K, 1) == 1.0
     assert _value(rows, "p1", "concepts", "overlap", 0.1, K) < 1.0
     assert _value(rows, "p2", "concepts", "overlap", 0.15, K) < 1.0
     assert not [r for r in rows if r["metric"] == "teacher_overlap"]
@@ -218,6 +220,10 @@ def test_drive_run_gets_teacher_overlap_and_parameter_noise_moves_its_concepts(e
     run = pq.read_table(res.table_path(etoy.ws, "runs")).to_pylist()[0]
     assert run["stage"] == "drive" and run["parent_run"] == etoy.dcg
     assert run["losses"] == "ci,si,co,so" and run["clip_untrained"] is True
+    protocol = json.loads(run["protocol"])
+    assert protocol["p3_scope"] == "head" and protocol["telemetry"] == "previous"
+    assert protocol["eval_pgd"]["space"] == "embedding" and protocol["concept_scale"] == "cos"
+    assert protocol["train_pgd"]["step"] == "l2" and protocol["attack_objective"]
 
 
 def test_bare_evaluate_takes_latest_dcg_and_drive(etoy):
@@ -229,7 +235,11 @@ def test_bare_evaluate_takes_latest_dcg_and_drive(etoy):
 
 def test_cli_evaluate_then_query(etoy):
     args = ["--workspace", str(etoy.ws.root), "evaluate", "--run", etoy.dcg[:6], "--p2", "none"]
-    result = runner.invoke(app, [*args, "--p3", "0.02", "--p3-draws", "2", "--k", "3"])
+    refused = runner.invoke(app, [*args, "--p3", "0.02", "--k", "3"])
+    assert refused.exit_code != 0 and "pass --p3-scope head" in refused.output
+    assert len(refused.output.strip().splitlines()) == 1
+    p3 = ["--p3", "0.02", "--p3-draws", "2", "--p3-scope", "head"]
+    result = runner.invoke(app, [*args, *p3, "--k", "3"])
     assert result.exit_code == 0, result.output
     assert f"evaluated: run {etoy.dcg}" in result.output
     query = "select count(*) as n from metrics where perturbation='p1'"
@@ -248,6 +258,7 @@ def test_cli_evaluate_then_query(etoy):
         ("--pgd-eps", "-0.1", "--pgd-eps level -0.1 is out of range"),
         ("--k", "9", "--k 9 is outside 1..8"),
         ("--p3-draws", "0", "--p3-draws 0"),
+        ("--p3-scope", "clip", "--p3-scope must be model or head, not 'clip'"),
     ],
 )
 def test_bad_levels_are_one_line_usage_errors(etoy, option, value, needle):
@@ -318,13 +329,15 @@ def test_attack_config_keeps_a_drive_runs_embedding_eps():
     assert attack_config({"drive": {"pgd_eps": 0.3, "pgd_space": "pixel"}}, None, 4).pgd_eps == 0.08
 
 
-def test_error_metrics_exclude_missing_and_report_absolute_bias():
+def test_error_metrics_exclude_missing_and_report_abs_mean_error():
     pred = np.array([1.0, 2.0, 5.0, 7.0])
     target = np.array([2.0, 4.0, np.nan, 6.0])
     found = error_metrics(pred, target)
     assert found["n"] == 3
     assert found["mae"] == pytest.approx(4 / 3)
-    assert found["mean_error"] == pytest.approx(-2 / 3) and found["bias"] == pytest.approx(2 / 3)
+    assert found["mean_error"] == pytest.approx(-2 / 3) and found[
+        "abs_mean_error"
+    ] == pytest.approx(2 / 3)
     assert found["rmse"] == pytest.approx(np.sqrt(6 / 3))
 
 
@@ -355,9 +368,28 @@ def test_p2_retrain_trains_a_fresh_dcg_per_perturbed_set(etoy):
     assert _value(_metrics(etoy.ws), "p2", "angle", "mae", 0.15) != pytest.approx(retrain_mae)
 
 
-def test_p2_retrain_refuses_drive_runs_and_unknown_modes(etoy):
-    with pytest.raises(UsageError, match="compares DCG models"):
-        evaluate_run(etoy.ws, etoy.drive, grid=EvalGrid(p2_mode="retrain", ks=(K,)))
+def test_p2_retrain_of_a_drive_run_retrains_dcg_then_drive(etoy):
+    grid = EvalGrid(p1=(), p2=(0.15,), p3=(), pgd=False, ks=(K,), p2_mode="retrain")
+    runs_before = {m.id for m in etoy.ws.manifests("run")}
+    evaluate_run(etoy.ws, etoy.drive, grid=grid)
+    fresh = {m.extra["stage"]: m for m in etoy.ws.manifests("run") if m.id not in runs_before}
+    assert set(fresh) == {"dcg", "drive"}
+    assert fresh["dcg"].inputs["concepts"] == etoy.perturbed[0.15]
+    assert fresh["drive"].inputs["teacher"] == fresh["dcg"].id
+    drive_saved = run_layout.read_config(etoy.ws.path("run", etoy.drive))["drive"]
+    assert run_layout.read_config(etoy.ws.path("run", fresh["drive"].id))["drive"] == drive_saved
+    rows = _metrics(etoy.ws)
+    assert _value(rows, "p2_retrain", "concepts", "teacher_overlap", 0.15, K) >= 0
+
+
+def test_p2_retrain_of_a_drive_run_whose_parent_is_gone_is_refused(etoy):
+    shutil.rmtree(etoy.ws.path("run", etoy.dcg))
+    grid = EvalGrid(p1=(), p2=(0.15,), p3=(), pgd=False, ks=(K,), p2_mode="retrain")
+    with pytest.raises(NotFoundError, match=r"retrains its DCG parent \w+, which is gone"):
+        evaluate_run(etoy.ws, etoy.drive, grid=grid)
+
+
+def test_p2_unknown_modes_are_refused(etoy):
     out = CliRunner().invoke(
         app, ["-w", str(etoy.ws.root), "evaluate", "--run", etoy.dcg, "--p2", "regrow"]
     )

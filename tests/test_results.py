@@ -64,12 +64,14 @@ def test_a_file_of_another_schema_is_refused(tmp_path):
         res.connect(ws)
 
 
-def test_the_flat_layout_of_schema_1_is_refused_in_one_line(tmp_path):
+@pytest.mark.parametrize("version", [b"1", b"2"])
+def test_the_flat_layout_of_schemas_1_and_2_is_refused_in_one_line(tmp_path, version):
     ws = Workspace(tmp_path)
     res.results_dir(ws).mkdir(parents=True)
-    pq.write_table(pa.table({"run_id": ["x"]}), res.results_dir(ws) / "metrics.parquet")
+    flat = pa.table({"run_id": ["x"]}).replace_schema_metadata({res.VERSION_KEY: version})
+    pq.write_table(flat, res.results_dir(ws) / "metrics.parquet")
     for call in (lambda: res.connect(ws), lambda: res.replace_rows(ws, "runs", [])):
-        with pytest.raises(InputDataError, match="layout of results schema 1") as caught:
+        with pytest.raises(InputDataError, match="flat layout of results schemas 1-2") as caught:
             call()
         assert "\n" not in str(caught.value) and "move" in str(caught.value)
 
@@ -169,3 +171,34 @@ def test_a_narrower_re_evaluation_keeps_the_conditions_it_did_not_recompute(tmp_
     first, second = ({key(r): r["value"] for r in table} for table in (metric_rows("r1"), again))
     for row in rows:
         assert row["value"] == second.get(key(row), first[key(row)])
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_a_table_of_an_earlier_version_asks_to_move_results_away(tmp_path, version):
+    """1 called |mean error| `bias`; either 2 (generations with `bias`, or mean_error without
+    generations) lacks the other's change: their rows would mix meanings with today's."""
+    ws = Workspace(tmp_path)
+    res.replace_rows(ws, "metrics", metric_rows(DCG))
+    path = res.table_path(ws, "metrics")
+    table = pq.read_table(path)
+    old = table.schema.with_metadata({res.VERSION_KEY: str(version).encode()})
+    path.unlink()
+    pq.write_table(table.cast(old), path)
+    expected = rf"version {version}, this tool writes {res.SCHEMA_VERSION}\); move .*results away"
+    for call in (lambda: res.connect(ws), lambda: res.replace_rows(ws, "metrics", [])):
+        with pytest.raises(InputDataError, match=expected) as caught:
+            call()
+        assert "\n" not in str(caught.value)
+
+
+def test_a_generation_without_runs_protocol_is_refused(tmp_path):
+    """A version-2 generation from before runs.protocol (and mean_error) is not read as today's."""
+    ws = Workspace(tmp_path)
+    write_sample(ws)
+    path = res.table_path(ws, "runs")
+    old = pa.schema([f for f in res.RUNS_SCHEMA if f.name != "protocol"])
+    table = pq.read_table(path).drop_columns(["protocol"]).cast(old)
+    path.unlink()
+    pq.write_table(table.replace_schema_metadata({res.VERSION_KEY: b"2"}), path)
+    with pytest.raises(InputDataError, match=r"runs\.parquet was written with another results"):
+        res.connect(ws)

@@ -52,11 +52,17 @@ def test_multitask_loss_weights_angle_and_distance() -> None:
     assert DCGConfig(task="angle").loss_weights == {"angle": 1.0}
 
 
-def test_metrics_mask_missing_and_report_bias() -> None:
+def test_metrics_mask_missing_and_report_mean_error() -> None:
     pred = np.array([1.0, 3.0, 5.0])
     target = np.array([2.0, 2.0, np.nan])
     metrics = regression_metrics(pred, target)
-    assert metrics == {"mae": 1.0, "rmse": 1.0, "bias": 0.0, "frames": 2}
+    assert metrics == {
+        "mae": 1.0,
+        "rmse": 1.0,
+        "mean_error": 0.0,
+        "abs_mean_error": 0.0,
+        "frames": 2,
+    }
     assert constant_metrics(2.0, np.array([1.0, 5.0, np.nan]))["mae"] == 2.0
 
 
@@ -94,6 +100,7 @@ def test_overrides_and_the_saved_config_round_trip() -> None:
         ({"angle_weight": 0.0, "distance_weight": 0.0}, "--angle-weight"),
         ({"dropout": 1.0}, "dropout"),
         ({"colour": "red"}, "unknown"),
+        ({"attention": "bidirectional"}, "leaks: .* use --telemetry none"),
     ],
 )
 def test_bad_settings_name_the_option(overrides: dict, option: str) -> None:
@@ -104,3 +111,8 @@ def test_bad_settings_name_the_option(overrides: dict, option: str) -> None:
 def test_unknown_preset_is_refused() -> None:
     with pytest.raises(UsageError, match="--preset"):
         preset_config("huge")
+
+
+def test_bidirectional_attention_without_telemetry_is_allowed() -> None:
+    config = preset_config("paper", attention="bidirectional", telemetry="none")
+    assert config.attention_mode == "bidirectional"

@@ -65,11 +65,13 @@ def print_run(result: RunResult) -> None:
         highlight=False,
     )
     out_console.print(f"best epoch {result.best_epoch} of {result.epochs}", highlight=False)
-    out_console.print("validation      model MAE   train-mean MAE   RMSE     bias", highlight=False)
+    out_console.print(
+        "validation      model MAE   train-mean MAE   RMSE   mean error", highlight=False
+    )
     for name, row in result.summary.items():
         out_console.print(
             f"{name:<14} {row['val_mae']:>10.3f} {row['baseline_mae']:>16.3f} "
-            f"{row['val_rmse']:>8.3f} {row['val_bias']:>8.3f}",
+            f"{row['val_rmse']:>8.3f} {row['val_mean_error']:>10.3f}",
             highlight=False,
         )
 
@@ -162,6 +164,11 @@ def train_command(
     lambda_co: float = _opt(DRIVE.lambda_co, "Weight of Co.", DRIVE_PANEL),
     lambda_so: float = _opt(DRIVE.lambda_so, "Weight of So.", DRIVE_PANEL),
     divergence: str = _opt(DRIVE.divergence, "Co/So divergence, l1 | mse.", DRIVE_PANEL),
+    concept_scale: str = _opt(
+        DRIVE.concept_scale,
+        "Ci/Si on the paper's cos(image, statement) (cos) or DCG's 100 x cos (logit).",
+        DRIVE_PANEL,
+    ),
     adapter_hidden: int = _opt(DRIVE.adapter_hidden, "Adapter width (0: none).", DRIVE_PANEL),
     finetune_clip: bool = _opt(
         DRIVE.finetune_clip,
@@ -172,9 +179,16 @@ def train_command(
     pgd_steps: int = _opt(DRIVE.pgd_steps, "PGD steps.", PGD_PANEL),
     pgd_alpha: float = _opt(DRIVE.pgd_alpha, "PGD step size.", PGD_PANEL),
     pgd_eps: float = _opt(DRIVE.pgd_eps, "PGD ball radius.", PGD_PANEL),
-    pgd_space: str = _opt(DRIVE.pgd_space, "embedding | pixel.", PGD_PANEL),
+    pgd_space: str = _opt(
+        DRIVE.pgd_space, "pixel (the paper's) | embedding (demo, CPU runs).", PGD_PANEL
+    ),
     pgd_norm: str | None = _opt(DRIVE.pgd_norm, "l2 | linf (default by space).", PGD_PANEL),
     pgd_init: str = _opt(DRIVE.pgd_init, "PGD start, random | zero.", PGD_PANEL),
+    pgd_step: str | None = _opt(
+        DRIVE.pgd_step,
+        "paper (one perturbation per batch, raw gradient) | sign | l2 (default by norm).",
+        PGD_PANEL,
+    ),
     name: str | None = _opt(
         None, "Alias for the run (all: DRIVE's gets NAME-drive).", OUTPUT_PANEL
     ),

@@ -17,6 +17,7 @@ from pipeline.core.workspace import LATEST, Workspace, damaged, reading
 from pipeline.embed.cache import (
     IMAGE,
     KIND,
+    STATEMENTS_FILE,
     TEXT,
     TEXT_FILE,
     image_file,
@@ -106,3 +107,10 @@ def load_text_embeddings(ws: Workspace, ref: str) -> torch.Tensor:
 def logit_scale(ws: Workspace, ref: str) -> float:
     """CLIP's logit scale for the model that made an image or text cache."""
     return float(ws.manifest(KIND, ws.resolve(KIND, ref)).extra["logit_scale"])
+
+
+def read_statements(ws: Workspace, text_ref: str) -> list[str]:
+    """The statements a text cache embedded, in its row order."""
+    path = ws.path(KIND, text_ref) / STATEMENTS_FILE
+    with reading(path):
+        return path.read_text(encoding="utf-8").splitlines()

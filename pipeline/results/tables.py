@@ -15,7 +15,7 @@ does not; then it renames the folder into place and switches the one pointer, th
 the pointer, so they only ever see a complete set of tables: a failure (a full disk, a kill)
 part-way leaves the previous generation current and whole. Each file
 carries its schema version in the Parquet metadata; a file of another schema, or the flat
-layout of schema 1 (tables directly in results/), is refused rather than silently mixed.
+layout of schemas 1-2 (tables directly in results/), is refused rather than silently mixed.
 `connect` opens an in-memory DuckDB whose views (`runs`, `metrics`, `predictions`,
 `concept_topk`, `concepts`, `clip_check`, `metric_summary`) read the current generation, with
 file access outside it disabled and the configuration locked.
@@ -49,7 +49,10 @@ from pipeline.results.schema import (
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 2  # 2: generations behind a pointer file (1 kept the tables in results/)
+# 3: generations behind a pointer file and `bias` split into mean_error / abs_mean_error, with
+# runs.protocol (two branches each called their change 2: one kept the flat layout of 1, the
+# other the old columns; neither is read).
+SCHEMA_VERSION = 3
 RESULTS_DIR = "results"
 CURRENT = "current"
 GENERATIONS = "generations"
@@ -69,7 +72,7 @@ PGD = "pgd"
 PERTURBATIONS = (CLEAN, P1, P2, P2_RETRAIN, P3, PGD)
 # Values of the `task` and `metric` columns of `metrics`.
 CONCEPTS_TASK = "concepts"
-REGRESSION_METRICS = ("mae", "bias", "mean_error", "rmse")
+REGRESSION_METRICS = ("mae", "mean_error", "abs_mean_error", "rmse")
 OVERLAP = "overlap"
 TEACHER_OVERLAP = "teacher_overlap"
 
@@ -143,7 +146,7 @@ def current_generation(ws: Workspace) -> Path | None:
         flat = sorted(p.name for p in folder.glob("*.parquet")) if folder.is_dir() else []
         if flat:
             raise InputDataError(
-                f"{folder} holds results tables in the layout of results schema 1 "
+                f"{folder} holds results tables in the flat layout of results schemas 1-2 "
                 f"({', '.join(flat)}); this tool reads schema {SCHEMA_VERSION}: move {folder} "
                 "away and run pipeline evaluate again"
             )
@@ -199,13 +202,22 @@ def check_schema(path: Path, spec: TableSpec) -> None:
     with reading(path, spec.fix):
         schema = pq.read_schema(path)
     version = (schema.metadata or {}).get(VERSION_KEY)
+    fix = spec.fix
     if version != str(SCHEMA_VERSION).encode():
         why = f"version {(version or b'?').decode()}, this tool writes {SCHEMA_VERSION}"
+        # every table of an older generation is old too: the whole results folder goes
+        fix = f"move {_results_folder(path)} away and run {spec.writer} again"
     elif not schema.remove_metadata().equals(spec.schema):
         why = f"columns {', '.join(schema.names)}; this tool writes {', '.join(spec.schema.names)}"
     else:
         return
-    raise InputDataError(f"{path} was written with another results schema ({why}); {spec.fix}")
+    raise InputDataError(f"{path} was written with another results schema ({why}); {fix}")
+
+
+def _results_folder(path: Path) -> Path:
+    """The results folder above a table file of a generation (its own folder otherwise)."""
+    generation = path.parent
+    return generation.parent.parent if generation.parent.name == GENERATIONS else generation
 
 
 def _keys(table: pa.Table, columns: Sequence[str]) -> pa.Array:

@@ -5,12 +5,17 @@ gains a residual adapter on the image embedding (identity at start, `adapter_hid
 CLIP stays untouched (`finetune_clip`, pixel space only, also trains CLIP's image tower). Per
 batch: PGD finds a perturbation that increases the chosen perturbation terms (Si, So; Ci and Co
 do not depend on it) on the student, then one Adam step on
-`L_init + l1*Ci + l2*Si + l3*Co + l4*So` (drive/losses.py). The shared loop (training.loop.fit)
-runs the epochs, resume and checkpoints; every epoch also records, on the validation split,
-all four terms under a fixed-seed attack, the teacher-student top-k overlap and the total
-(`val_drive_loss`). The best checkpoint is the one with the lowest supervised validation loss,
-as in DCG: the total is ~all lambda-weighted concept terms (l1 = l2 = 1e2), so choosing by it
-would ignore accuracy, and a student whose heads collapse to constants scores well on it.
+`L_init + l1*Ci + l2*Si + l3*Co + l4*So` (drive/losses.py; Ci/Si on `concept_scale`, the
+paper's cosine by default). The student's clean and perturbed passes share one dropout mask
+(drive/dropout.py), and each batch records the attack objective at its start point and after
+its last step (`pgd_start`, `pgd_end`; the manifest's `attack_objective` per epoch). The
+shared loop (training.loop.fit) runs the epochs, resume and checkpoints; every epoch also
+records, on the validation split, all four terms under a fixed-seed attack, the
+teacher-student top-k overlap and the total (`val_drive_loss`). The best checkpoint is the one
+with the lowest supervised validation loss, as in DCG: the total is ~all lambda-weighted
+concept terms (l1 = l2 = 1e2), so choosing by it would ignore accuracy, and a student whose
+heads collapse to constants scores well on it; with --finetune-clip the validation split is
+re-encoded by the student's own tower every epoch first.
 
 Run layout: that of a DCG run (training.runs), with `config.json` holding `stage: "drive"`,
 `teacher` (the DCG run id), `config` (the teacher's DCG settings overlaid with DRIVE's, so
@@ -31,7 +36,7 @@ from pipeline.core.devices import resolve_device
 from pipeline.core.errors import NotFoundError, UsageError
 from pipeline.core.workspace import LATEST, Workspace, check_name
 from training import runs
-from training.checkpoints import load_checkpoint, model_from_checkpoint
+from training.checkpoints import CLIP_TOWER, load_checkpoint, model_from_checkpoint
 from training.dcg import train as dcg
 from training.drive.config import PRESETS, DriveConfig, drive_config_from_dict
 from training.drive.objective import DriveLoss
@@ -42,7 +47,8 @@ from training.loop import fit
 from training.model import DCGModel
 
 STAGE = "drive"
-CLIP_TOWER = "clip_visual"  # the student's submodule name for a fine-tuned CLIP image tower
+# DCG's bottleneck feeds f 100 x cos (as DCG's code does); Ci/Si use config.concept_scale.
+BOTTLENECK_SCALE = "logit"
 
 
 def resolve_teacher(ws: Workspace, ref: str = LATEST) -> str:
@@ -81,6 +87,7 @@ class DriveResult:
     resumed_from: int
     summary: dict[str, dict[str, float]]
     dependability: dict
+    attack: list[dict]
 
     def lines(self) -> list[str]:
         """The run summary as printable lines (the CLI prints them)."""
@@ -109,6 +116,12 @@ class DriveResult:
         for sigma, row in dep["noise"].items():
             out.append(f"  P1 noise sigma {sigma:<14}{row['student']:>9.3f} {row['teacher']:>6.3f}")
         out.append(f"teacher-student top-{dep['k1']} overlap (clean): {dep['topk_teacher']:.3f}")
+        if self.attack:
+            last = self.attack[-1]
+            out.append(
+                f"attack objective (training, epoch {last['epoch']}): "
+                f"{last['start']:.4g} at the start point, {last['end']:.4g} after the last step"
+            )
         return out
 
 
@@ -123,7 +136,7 @@ def _summary(history: list[dict], best: int, teacher_summary: dict) -> dict:
             "mae_ratio": mae / theirs["val_mae"] if theirs["val_mae"] else float("nan"),
             "baseline_mae": row[f"baseline_{name}_mae"],
             "val_rmse": row[f"val_{name}_rmse"],
-            "val_bias": row[f"val_{name}_bias"],
+            "val_mean_error": row[f"val_{name}_mean_error"],
         }
     return out
 
@@ -143,6 +156,7 @@ def _finished(ws: Workspace, run_id: str) -> DriveResult:
         resumed_from=extra["epochs"],
         summary=extra["summary"],
         dependability=extra["dependability"],
+        attack=extra.get("attack_objective", []),
     )
 
 
@@ -234,7 +248,7 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
             meta=meta,
             loss_fn=DriveLoss(teacher, config, train_view),
             weights=weights,
-            epoch_metrics=EpochMetrics(teacher, val, val_view, config),
+            epoch_metrics=EpochMetrics(teacher, val, val_view, config, weights),
         )
         best = load_checkpoint(staging / runs.BEST_CHECKPOINT, device)
         student.load_state_dict(best["model"])
@@ -253,6 +267,7 @@ def _train(ws: Workspace, run_id: str, trained: dcg.TrainedModel, config: DriveC
         resumed_from=outcome.resumed_from,
         summary=summary,
         dependability=dependability,
+        attack=manifest.extra["attack_objective"],
     )
 
 
@@ -267,6 +282,7 @@ def _manifest_extra(trained: dcg.TrainedModel, outcome, summary: dict, dependabi
         "epochs": outcome.epochs_done,
         "summary": summary,
         "dependability": dependability,
+        "attack_objective": attack_objective(outcome.history),
         "clip": trained.inputs.clip,
         "clip_untrained": trained.inputs.clip_untrained,
     }
@@ -281,6 +297,17 @@ def _run_meta(run_id: str, trained: dcg.TrainedModel, config: DriveConfig) -> di
         "teacher": trained.run_id,
         "config": {**teacher_config, **config.id_params()},
         "drive": config.id_params(),
+        "bottleneck_scale": BOTTLENECK_SCALE,
         "teacher_config": teacher_config,
         "inputs": trained.inputs.to_dict(),
     }
+
+
+def attack_objective(history: list[dict]) -> list[dict]:
+    """Per epoch, the training attack's objective at its start point and after its last step
+    (means over the batches), so a user sees whether the attack does anything."""
+    return [
+        {"epoch": row["epoch"], "start": row["train_pgd_start"], "end": row["train_pgd_end"]}
+        for row in history
+        if "train_pgd_start" in row
+    ]

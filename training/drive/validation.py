@@ -16,9 +16,11 @@ from training.data import SplitData, batches
 from training.dcg import train as dcg
 from training.drive.config import LOSS_NAMES, PERTURBED, DriveConfig
 from training.drive.losses import topk_overlap
-from training.drive.objective import attack, config_terms
+from training.drive.objective import attack, concept_divisor, config_terms
+from training.drive.tuned_clip import reencoded
 from training.drive.views import View
 from training.inputs import VALIDATION
+from training.loop import validation_metrics
 from training.model import DCGModel
 
 TOTAL = "val_drive_loss"
@@ -53,7 +55,13 @@ def dependability_metrics(
             moved = model(view.embed(x + delta, batch.valid), batch.signals, batch.valid)
             reference = teacher(batch.images, batch.signals, batch.valid)
         found = config_terms(
-            config, LOSS_NAMES, batch.valid, student=clean, teacher=reference, perturbed=moved
+            config,
+            LOSS_NAMES,
+            batch.valid,
+            student=clean,
+            teacher=reference,
+            perturbed=moved,
+            divisor=concept_divisor(model, config),
         )
         found["topk_teacher"] = topk_overlap(
             reference.concepts, clean.concepts, config.k1, batch.valid
@@ -69,20 +77,30 @@ def dependability_metrics(
 
 @dataclass
 class EpochMetrics:
-    """fit's epoch_metrics hook: validation dependability and the DRIVE total."""
+    """fit's epoch_metrics hook: validation dependability and the DRIVE total.
+
+    With --finetune-clip the validation loss and metrics (and so the model selection) are
+    recomputed on the split re-encoded by the student's own, moving image tower.
+    """
 
     teacher: DCGModel
     data: SplitData
     view: View
     config: DriveConfig
+    weights: dict[str, float]
 
     def __call__(self, model: DCGModel, row: dict) -> dict[str, float]:
         seed = self.config.optim.seed + VAL_SEED_OFFSET
+        own: dict[str, float] = {}
+        if self.config.finetune_clip:
+            data = reencoded(self.data, self.view, self.config.optim.batch_size)
+            own = validation_metrics(model, data, self.weights, self.teacher.g.text.device)
         found = dependability_metrics(
             model, self.teacher, self.data, self.view, self.config, seed=seed
         )
-        total = row["val_loss"] + sum(self.config.weight(t) * found[t] for t in self.config.active)
-        return {**{f"val_{k}": v for k, v in found.items()}, TOTAL: total}
+        val_loss = own.get("val_loss", row["val_loss"])
+        total = val_loss + sum(self.config.weight(t) * found[t] for t in self.config.active)
+        return {**own, **{f"val_{k}": v for k, v in found.items()}, TOTAL: total}
 
 
 @torch.no_grad()

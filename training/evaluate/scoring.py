@@ -10,21 +10,25 @@ import numpy as np
 import torch
 
 from concept_sets.layout import KIND as CONCEPTS_KIND
-from pipeline.core.errors import NotFoundError, UsageError
+from pipeline.core.errors import InputDataError, NotFoundError, PipelineError
 from pipeline.core.workspace import Workspace
 from pipeline.embed import readers
 from pipeline.results import tables as res
 from training import runs as run_layout
 from training.data import SplitData
-from training.dcg.config import config_from_dict
-from training.dcg.train import TrainedModel, load_data, load_trained, read_saved, train_dcg
-from training.evaluate.grid import P2_RETRAIN, Condition, EvalGrid
+from training.dcg.train import TrainedModel, load_data, load_trained, read_saved
+from training.drive.tuned_clip import tuned_clip
+from training.drive.views import load_view_clip
+from training.evaluate.grid import P2_RETRAIN, P3_MODEL, Condition, EvalGrid
+from training.evaluate.p2_retrain import retrain
+from training.evaluate.p3 import draw_seed, noisy_images, noisy_text
 from training.evaluate.perturbations import (
     adversarial_images,
     attack_config,
     perturbed_sets,
     with_parameter_noise,
 )
+from training.evaluate.reencode import tuned_split
 from training.inputs import text_embeddings
 from training.predict import Predictions, predict
 
@@ -125,29 +129,53 @@ class Evaluator:
         self.clean = load_data(ws, self.inputs, split, self.max_steps)
         self.noisy = {s: load_data(ws, self.inputs, split, self.max_steps, s) for s in grid.p1}
         self.attack = attack_config(run.saved, grid.pgd_eps, grid.ks[0]) if grid.pgd else None
+        device = str(self.model.g.text.device)
+        self._own_inputs(ws, run, device)
+        self.clip = None
+        if grid.p3 and grid.p3_scope == P3_MODEL:
+            self.clip = self.tuned or _p3_clip(ws, self.inputs, device)
 
-    def _retrained(self, ws: Workspace, run: LoadedRun) -> dict[float, torch.nn.Module]:
-        """A fresh DCG per perturbed set, same data, config and seed (`--p2 retrain`)."""
-        stage = run.saved.get("stage")
-        if stage != "dcg":
-            raise UsageError(
-                f"--p2 retrain compares DCG models; run {run.ref.id} is a {stage} run "
-                "(use the default swap mode for it)"
-            )
-        config = config_from_dict(run.saved["config"])
-        device = self.model.g.text.device
-        models = {}
-        for rate, set_id in self.p2_sets.items():
-            fresh = train_dcg(
-                ws,
-                dataset=self.inputs.dataset,
-                embeddings=self.inputs.embeddings,
-                concepts=set_id,
-                config=config,
-            )
-            log.info("P2 retrain at rate %g: DCG run %s on set %s", rate, fresh.run_id, set_id)
-            models[rate] = load_trained(ws, fresh.run_id, device=str(device)).model
-        return models
+    def _own_inputs(self, ws: Workspace, run: LoadedRun, device: str) -> None:
+        """The embeddings the run itself reads: the cached ones, or for a --finetune-clip run
+        the split (clean and every P1 sigma) re-encoded with its own image tower."""
+        self.own_clean, self.own_noisy = self.clean, self.noisy
+        self.tuned = tuned_clip(ws, self.inputs, run.trained.checkpoint, device)
+        self.tag = None
+        if self.tuned is None:
+            return
+        self.tag = f"{run.ref.id}@{run.trained.checkpoint.get('epoch')}"
+        arrays = tuned_split(
+            ws, self.inputs, self.tuned, tag=self.tag, split=self.split, sigmas=self.grid.p1
+        )
+        self.own_clean = replace(self.clean, images=arrays[None])
+        self.own_noisy = {s: replace(self.noisy[s], images=arrays[s]) for s in self.grid.p1}
+
+    def _p3(self, condition: Condition) -> tuple[torch.nn.Module, SplitData]:
+        """The noisy model and the split it sees: with scope `model` CLIP is perturbed too, so
+        the frames and the concept statements are re-encoded with the noisy CLIP."""
+        seed = draw_seed(self.grid.seed, condition.level, condition.draw)
+        model = with_parameter_noise(self.model, condition.level, self.grid.seed, condition.draw)
+        if self.clip is None:
+            return model, self.own_clean
+        args = (self.ws, self.inputs, self.clip)
+        images = noisy_images(*args, self.split, condition.level, seed, tag=self.tag)
+        model.g.set_concepts(noisy_text(*args, condition.level, seed).to(model.g.text.device))
+        return model, replace(self.own_clean, images=images)
+
+    def _retrained(self, ws: Workspace, run: LoadedRun) -> dict:
+        """`--p2 retrain`: the run's recipe retrained on each perturbed set (p2_retrain)."""
+        parent = None
+        if run.saved.get("stage") == "drive" and run.teacher is not None:
+            parent = run.teacher.config.to_dict()
+        return retrain(
+            ws,
+            run_id=run.ref.id,
+            saved=run.saved,
+            teacher_config=parent,
+            inputs=self.inputs,
+            sets=self.p2_sets,
+            device=str(self.model.g.text.device),
+        )
 
     def conditions(self) -> list[Condition]:
         grid = self.grid
@@ -165,28 +193,43 @@ class Evaluator:
     def score(self, condition: Condition) -> Scored:
         """Predictions and concepts under one condition (and the teacher's on the same input)."""
         teacher = self.run.teacher.model if self.run.teacher else None
-        model, data, concept_set = self.model, self.clean, self.inputs.concepts
+        model, data, concept_set = self.model, self.own_clean, self.inputs.concepts
         teacher_images = self.clean.images
         if condition.perturbation == res.P1:
-            data = self.noisy[condition.level]
-            teacher_images = data.images
+            data = self.own_noisy[condition.level]
+            teacher_images = self.noisy[condition.level].images
         elif condition.perturbation == res.P2:
             model = _with_concepts(self.model, self.p2_text[condition.level])
             teacher = teacher and _with_concepts(teacher, self.p2_text[condition.level])
             concept_set = self.p2_sets[condition.level]
         elif condition.perturbation == res.P2_RETRAIN:
-            model = self.p2_models[condition.level]
+            model = self.p2_models[condition.level].model
+            teacher = self.p2_models[condition.level].teacher
             concept_set = self.p2_sets[condition.level]
         elif condition.perturbation == res.P3:
-            model = with_parameter_noise(
-                self.model, condition.level, self.grid.seed, condition.draw
-            )
+            model, data = self._p3(condition)
         elif condition.perturbation == res.PGD:
             images = adversarial_images(
-                self.model, self.clean, self.attack, seed=self.grid.seed, batch_size=self.batch_size
+                self.model,
+                self.own_clean,
+                self.attack,
+                seed=self.grid.seed,
+                batch_size=self.batch_size,
             )
-            data = replace(self.clean, images=images)
-            teacher_images = images
+            data = replace(self.own_clean, images=images)
+            # the teacher reads its own (cached) embeddings plus the same perturbation
+            teacher_images = self.clean.images + (images - self.own_clean.images)
         predictions = self._predict(model, data)
         teacher_concepts = _concepts(teacher, teacher_images) if teacher is not None else None
         return Scored(condition, predictions, concept_set, teacher_concepts)
+
+
+def _p3_clip(ws: Workspace, inputs, device: str):
+    """The run's CLIP for P3's re-encoding; one that cannot be loaded names --p3-scope head."""
+    try:
+        return load_view_clip(inputs, ws, device, train_tower=False)
+    except PipelineError as error:
+        raise InputDataError(
+            f"P3 perturbs CLIP {inputs.clip} too and re-encodes the frames with it, but it "
+            f"cannot be loaded ({error}); make it available or pass --p3-scope head"
+        ) from error

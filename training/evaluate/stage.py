@@ -125,7 +125,7 @@ def evaluate_run(
             "predictions": pa.concat_tables(predictions),
             "concept_topk": pa.concat_tables(topk),
             "concepts": concept_rows(ws, concept_sets),
-            "runs": [run_row(ws, loaded, split, seconds)],
+            "runs": [run_row(ws, evaluator, seconds)],
         },
     )
     log.info("evaluated run %s on %s: %d conditions", run_id, split, len(conditions))
