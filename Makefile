@@ -3,7 +3,7 @@
 VENV     ?= .venv
 PY       := $(VENV)/bin/python
 STAMP    := $(VENV)/.installed
-APT_PKGS := wordnet-base wordnet-sense-index
+APT_PKGS := wordnet-base wordnet-sense-index chromium
 WORKSPACE ?= workspace
 
 .PHONY: demo test lint system venv clean
@@ -15,7 +15,7 @@ system:
 
 $(STAMP): pyproject.toml constraints.txt
 	python3 -m venv $(VENV)
-	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev,ray]'
 	touch $(STAMP)
 
 venv: system $(STAMP)

@@ -41,10 +41,15 @@ def test_rows_follow_the_signals_on_the_boot_clock(prepared):
             speed_t = files.load_array(layout.SPEED_T)
             speed = files.load_array(layout.SPEED_VALUE)[:, 0]
             truth = files.load_scene()["per_frame"]["lead_distance_m"]
+            radar_start = files.load_array(layout.RADAR_T)[0]
         seg = [r for r in rows if r["segment_id"] == sid]
         assert [r["frame_index"] for r in seg] == list(range(len(seg)))
+        log_start = max(steer_t[0], speed_t[0], radar_start)
+        first = int(np.searchsorted(frame_times, log_start))  # --grid-start covered
+        assert seg[0]["source_frame_index"] == first
         for r in seg:
-            grid_t = frame_times[0] + r["frame_index"] / SMALL.fps
+            grid_t = frame_times[first] + r["frame_index"] / SMALL.fps
+            assert r["steering_angle_deg"] is not None and r["speed_mps"] is not None
             assert r["t_boot"] == frame_times[r["source_frame_index"]]
             assert abs(r["t_boot"] - grid_t) <= 0.5 / layout.VIDEO_FPS + 0.01
             assert r["steering_angle_deg"] == pytest.approx(
@@ -201,6 +206,8 @@ def test_truncated_zip_and_non_comma_folder_are_one_line_errors(prepared, tmp_pa
         (["--num-shards", "2", "--shard-index", "2"], "--shard-index"),
         (["--min-steps", "500"], "--min-steps"),
         (["--source", "ftp"], "--source"),
+        (["--grid-start", "last-frame"], "--grid-start must be covered or first-frame"),
+        (["--lead-max-distance-m", "0"], "--lead-max-distance-m"),
     ],
 )
 def test_bad_options_are_one_line_usage_errors(tmp_path, args, message):

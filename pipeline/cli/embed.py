@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from pipeline.cli.app import app
+from pipeline.cli.cluster import CLUSTER_PANEL, distributor_option, ray_address_option
 from pipeline.cli.common import (
     DATA_PANEL,
     MODEL_PANEL,
@@ -85,6 +86,13 @@ def embed_command(
     name: str | None = typer.Option(
         None, help="Alias for the image embeddings.", rich_help_panel=OUTPUT_PANEL
     ),
+    distributor: str = distributor_option(),
+    ray_address: str | None = ray_address_option(),
+    ray_cpus_per_actor: float = typer.Option(
+        default_of(embed, "ray_cpus_per_actor"),
+        help="Ray: CPUs per model actor where there is no GPU for each.",
+        rich_help_panel=CLUSTER_PANEL,
+    ),
 ) -> None:
     """CLIP embeddings of every frame (clean and noisy) and of each concept set, cached."""
     result = embed(
@@ -98,5 +106,8 @@ def embed_command(
         workers=workers,
         device=device,
         name=name,
+        distributor=distributor,
+        ray_address=ray_address,
+        ray_cpus_per_actor=ray_cpus_per_actor,
     )
     _print_result(result)

@@ -7,6 +7,12 @@ from pathlib import Path
 import typer
 
 from pipeline.cli.app import app
+from pipeline.cli.cluster import (
+    CLUSTER_DEFAULTS,
+    CLUSTER_PANEL,
+    distributor_option,
+    ray_address_option,
+)
 from pipeline.cli.common import (
     DATA_PANEL,
     OUTPUT_PANEL,
@@ -120,6 +126,13 @@ def evaluate_command(
     batch_size: int = typer.Option(
         DEFAULT_BATCH, help="Segments per batch.", rich_help_panel=OUTPUT_PANEL
     ),
+    workers: int = typer.Option(
+        CLUSTER_DEFAULTS.workers,
+        help="Processes for the P2 retrains (the CPUs of a local Ray instance).",
+        rich_help_panel=CLUSTER_PANEL,
+    ),
+    distributor: str = distributor_option(),
+    ray_address: str | None = ray_address_option(),
 ) -> None:
     """Evaluate runs clean and under P1/P2/P3/PGD; write the results tables.
 
@@ -141,7 +154,15 @@ def evaluate_command(
     }
     grid = EvalGrid(pgd=pgd, seed=seed, **{n: v for n, v in given.items() if v is not None})
     found = evaluate(
-        workspace_of(ctx), runs=run, split=split, grid=grid, device=device, batch_size=batch_size
+        workspace_of(ctx),
+        runs=run,
+        split=split,
+        grid=grid,
+        device=device,
+        batch_size=batch_size,
+        workers=workers,
+        distributor=distributor,
+        ray_address=ray_address,
     )
     for result in found:
         untrained = " (clip_untrained: true)" if result.clip_untrained else ""
@@ -182,16 +203,29 @@ def report_command(
     k: int | None = typer.Option(
         None, help="Top-k size to report (default: 10, else the smallest evaluated)."
     ),
-    frames: int = typer.Option(3, help="Frames per model in the top-concepts section."),
+    frames: int | None = typer.Option(
+        None, help="Frames in the page's frame browser, a seeded sample [default: 24]."
+    ),
+    segments: int | None = typer.Option(
+        None, help="Test segments in the page's segment view [default: 3]."
+    ),
 ) -> None:
-    """Table 1 and Table 2 (Markdown), plots (PNG) and top concepts under results/report/."""
+    """Table 1 and 2 (Markdown, CSV, LaTeX), plots and index.html under results/report/."""
     from pipeline.results.report import build_report
 
     chosen = parse_list(runs, str, "--runs") if runs else None
-    report = build_report(workspace_of(ctx), runs=chosen, split=split, k=k, frames=frames)
+    counts = {"frames": frames, "segments": segments}
+    report = build_report(
+        workspace_of(ctx),
+        runs=chosen,
+        split=split,
+        k=k,
+        **{name: value for name, value in counts.items() if value is not None},
+    )
     if report.clip_untrained:
         out_console.print("clip_untrained: true (CLIP had no pretrained weights)", highlight=False)
     out_console.print(f"report: {report.path}", highlight=False)
+    out_console.print(f"page: {report.page} (open it in a browser)", highlight=False)
     out_console.print(f"runs: {', '.join(report.runs)}", highlight=False)
     typer.echo(report.table1)
     typer.echo(report.table2)

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from pipeline.cli.app import app
+from pipeline.cli.cluster import distributor_option, ray_address_option
 from pipeline.cli.common import (
     DATA_PANEL,
     OUTPUT_PANEL,
@@ -85,14 +86,26 @@ def prepare_command(
     jpeg_quality: int = typer.Option(
         DEFAULTS.jpeg_quality, help="JPEG quality 1-100.", rich_help_panel=FRAMES
     ),
+    grid_start: str = typer.Option(
+        DEFAULTS.grid_start,
+        help="covered: the grid starts at the first frame after every log began | first-frame.",
+        rich_help_panel=FRAMES,
+    ),
     lead_lateral_m: float = typer.Option(
         DEFAULTS.lead_lateral_m, help="Lead lane half-width.", rich_help_panel=FRAMES
     ),
     lead_max_age_s: float = typer.Option(
         DEFAULTS.lead_max_age_s, help="Max radar track age.", rich_help_panel=FRAMES
     ),
+    lead_max_distance_m: float = typer.Option(
+        DEFAULTS.lead_max_distance_m,
+        help="Radar tracks farther than this are no lead.",
+        rich_help_panel=FRAMES,
+    ),
     can_max_gap_s: float = typer.Option(
-        DEFAULTS.can_max_gap_s, help="Max CAN sample gap.", rich_help_panel=FRAMES
+        DEFAULTS.can_max_gap_s,
+        help="Max CAN sample gap, and how long the last sample is held.",
+        rich_help_panel=FRAMES,
     ),
     max_frame_mismatch: int = typer.Option(
         DEFAULTS.max_frame_mismatch,
@@ -124,7 +137,7 @@ def prepare_command(
     ),
     workers: int = typer.Option(
         default_of(prepare, "workers"),
-        help="Worker processes over segments.",
+        help="Worker processes over segments (the CPUs of a local Ray instance).",
         rich_help_panel=OUTPUT_PANEL,
     ),
     num_shards: int = typer.Option(
@@ -140,6 +153,8 @@ def prepare_command(
     name: str | None = typer.Option(
         None, help="Alias for the dataset.", rich_help_panel=OUTPUT_PANEL
     ),
+    distributor: str = distributor_option(),
+    ray_address: str | None = ray_address_option(),
 ) -> None:
     """Comma2k19 (hub, zip, folder or synthetic) to a prepared dataset of Parquet shards.
 
@@ -153,8 +168,10 @@ def prepare_command(
         size=size,
         resize=resize,
         jpeg_quality=jpeg_quality,
+        grid_start=grid_start,
         lead_lateral_m=lead_lateral_m,
         lead_max_age_s=lead_max_age_s,
+        lead_max_distance_m=lead_max_distance_m,
         can_max_gap_s=can_max_gap_s,
         max_frame_mismatch=max_frame_mismatch,
         max_frame_offset_s=max_frame_offset_s,
@@ -183,6 +200,8 @@ def prepare_command(
         num_shards=num_shards,
         shard_index=shard_index,
         name=name,
+        distributor=distributor,
+        ray_address=ray_address,
     )
     _print_result(result)
 

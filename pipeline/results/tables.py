@@ -142,6 +142,8 @@ def current_generation(ws: Workspace) -> Path | None:
     """The folder of the current generation of tables, or None before the first write."""
     folder = results_dir(ws)
     pointer = folder / CURRENT
+    if pointer.is_dir() and not pointer.is_symlink():
+        return pointer  # a copy that followed the link (shutil.copytree, cp -L) holds the tables
     if not pointer.is_symlink():
         flat = sorted(p.name for p in folder.glob("*.parquet")) if folder.is_dir() else []
         if flat:
@@ -162,11 +164,18 @@ def current_generation(ws: Workspace) -> Path | None:
 
 
 def _point_at(folder: Path, name: str) -> None:
-    """Switch the `current` link to a generation in one rename (readers see old or new)."""
+    """Switch the `current` link to a generation in one rename (readers see old or new).
+
+    A copied folder in the link's place (its tables are already in the new generation) is
+    removed first, so the workspace goes back to the link layout.
+    """
     link = folder / f".{CURRENT}.tmp{os.getpid()}"
     link.unlink(missing_ok=True)
     os.symlink(f"{GENERATIONS}/{name}", link)
-    os.replace(link, folder / CURRENT)
+    copied = folder / CURRENT
+    if copied.is_dir() and not copied.is_symlink():
+        shutil.rmtree(copied)
+    os.replace(link, copied)
 
 
 def table_path(ws: Workspace, name: str) -> Path:

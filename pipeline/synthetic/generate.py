@@ -26,7 +26,7 @@ from pipeline.synthetic.segment import render_segment
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: some segments' CAN and radar logs start after the first frame
 PARTIAL_DIR = ".partial"
 # Upper bounds that keep a typo from planning a run of days: Comma2k19 has about 2,000
 # one-minute segments.

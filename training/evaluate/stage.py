@@ -25,6 +25,14 @@ from pathlib import Path
 import pyarrow as pa
 
 from pipeline.core.devices import resolve_device
+from pipeline.core.distribute import (
+    LOCAL,
+    Distributor,
+    DistributorSpec,
+    LocalDistributor,
+    check_spec,
+    open_distributor,
+)
 from pipeline.core.errors import NotFoundError
 from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import Workspace
@@ -32,7 +40,8 @@ from pipeline.embed import readers
 from pipeline.results import tables as res
 from training import runs as run_layout
 from training.dcg.train import read_saved
-from training.evaluate.grid import DEFAULT_BATCH, DEFAULT_DEVICE, DEFAULT_SPLIT, EvalGrid
+from training.evaluate import tasks
+from training.evaluate.grid import DEFAULT_BATCH, DEFAULT_DEVICE, DEFAULT_SPLIT, Condition, EvalGrid
 from training.evaluate.rows import (
     concept_rows,
     headline,
@@ -41,7 +50,7 @@ from training.evaluate.rows import (
     run_row,
     topk_table,
 )
-from training.evaluate.scoring import Evaluator, load_run
+from training.evaluate.scoring import Evaluator, Scored, load_run
 
 log = logging.getLogger(__name__)
 
@@ -86,6 +95,29 @@ def latest_runs(ws: Workspace, stages: Sequence[str] = DEFAULT_STAGES) -> list[s
     return [newest[stage] for stage in stages if stage in newest]
 
 
+def _score_all(
+    evaluator: Evaluator,
+    conditions: list[Condition],
+    engine: Distributor,
+    setup: tasks.ScorerSetup,
+    bar,
+) -> dict[Condition, Scored]:
+    """Every condition's scores: the P3 draws as independent jobs on the engine, the rest here."""
+    found: dict[Condition, Scored] = {}
+
+    def keep(scored: Scored) -> None:
+        found[scored.condition] = scored
+        bar.update(0, advance=1, rate=scored.condition.name)
+
+    for condition in conditions:
+        if condition.perturbation != res.P3:
+            keep(evaluator.score(condition))
+    draws = [(c,) for c in conditions if c.perturbation == res.P3]
+    gpu = setup.device != "cpu"
+    engine.map_actors(setup, tasks.score_condition, draws, on_result=keep, gpu=gpu)
+    return found
+
+
 def evaluate_run(
     ws: Workspace,
     run: str,
@@ -94,12 +126,17 @@ def evaluate_run(
     grid: EvalGrid | None = None,
     device: str = DEFAULT_DEVICE,
     batch_size: int = DEFAULT_BATCH,
+    engine: Distributor | None = None,
 ) -> RunEvaluation:
-    """Evaluate one finished run under the grid and write its rows to the results tables."""
+    """Evaluate one finished run under the grid and write its rows to the results tables.
+
+    engine: where P3 draws and P2 retrains run (default: here, one after another).
+    """
     grid = (grid or EvalGrid()).validate()
+    engine = engine or LocalDistributor(1)
     started = time.perf_counter()
     loaded = load_run(ws, run, str(resolve_device(device)))
-    evaluator = Evaluator(ws, loaded, split, grid, batch_size)
+    evaluator = Evaluator(ws, loaded, split, grid, batch_size, engine)
     grid = evaluator.grid  # with the run's k sizes
     run_id = loaded.ref.id
     keep = evaluator.clean.image_ok
@@ -107,16 +144,17 @@ def evaluate_run(
     clean_concepts = None
     conditions = evaluator.conditions()
     concept_sets = [loaded.trained.inputs.concepts]
+    setup = tasks.ScorerSetup(ws.root, run_id, split, grid, device, batch_size, evaluator)
     with progress_bar(f"evaluate {run_id}", len(conditions)) as bar:
-        for condition in conditions:
-            scored = evaluator.score(condition)
-            if clean_concepts is None:
-                clean_concepts = scored.predictions.concepts
-            metric_rows += metric_rows_of(run_id, split, scored, clean_concepts, keep, grid.ks)
-            predictions.append(prediction_table(run_id, split, scored))
-            topk.append(topk_table(run_id, split, scored, keep, max(grid.ks)))
-            concept_sets.append(scored.concept_set)
-            bar.update(0, advance=1, rate=condition.name)
+        every = _score_all(evaluator, conditions, engine, setup, bar)
+    for condition in conditions:
+        scored = every[condition]
+        if clean_concepts is None:
+            clean_concepts = scored.predictions.concepts
+        metric_rows += metric_rows_of(run_id, split, scored, clean_concepts, keep, grid.ks)
+        predictions.append(prediction_table(run_id, split, scored))
+        topk.append(topk_table(run_id, split, scored, keep, max(grid.ks)))
+        concept_sets.append(scored.concept_set)
     seconds = time.perf_counter() - started
     res.publish(
         ws,
@@ -153,13 +191,25 @@ def evaluate(
     grid: EvalGrid | None = None,
     device: str = DEFAULT_DEVICE,
     batch_size: int = DEFAULT_BATCH,
+    workers: int = 1,
+    distributor: str = LOCAL,
+    ray_address: str | None = None,
 ) -> list[RunEvaluation]:
-    """Evaluate the given runs, or the newest DCG and DRIVE runs when none is given."""
+    """Evaluate the given runs, or the newest DCG and DRIVE runs when none is given.
+
+    distributor `ray` runs the P3 draws and P2 retrains as independent jobs on a cluster;
+    `local` with workers > 1 runs the P2 retrains in a process pool.
+    """
     grid = (grid or EvalGrid()).validate()
+    spec = DistributorSpec(kind=distributor, workers=workers, address=ray_address)
+    check_spec(spec)
     chosen = list(runs) if runs else latest_runs(ws)
     for ref in chosen:  # an unknown id or a k the run cannot have fails before any work
         grid.for_run(run_concepts(ws, run_layout.find_run(ws, ref).path))
-    return [
-        evaluate_run(ws, ref, split=split, grid=grid, device=device, batch_size=batch_size)
-        for ref in chosen
-    ]
+    with open_distributor(spec, ws.root) as engine:
+        return [
+            evaluate_run(
+                ws, ref, split=split, grid=grid, device=device, batch_size=batch_size, engine=engine
+            )
+            for ref in chosen
+        ]
