@@ -70,7 +70,7 @@ def test_when_every_segment_is_rejected_the_error_counts_reasons_and_names_the_o
     raw_tree, tmp_path
 ):
     from pipeline.core.errors import InputDataError
-    from pipeline.prepare.stage import all_rejected_message
+    from pipeline.prepare.rejections import all_rejected_message
 
     config = PrepareConfig()  # --min-steps 240: the 4 s segments give 16 steps
     with pytest.raises(InputDataError) as caught:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import errno
 import os
+import shutil
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -202,3 +203,15 @@ def test_a_generation_without_runs_protocol_is_refused(tmp_path):
     pq.write_table(table.replace_schema_metadata({res.VERSION_KEY: b"2"}), path)
     with pytest.raises(InputDataError, match=r"runs\.parquet was written with another results"):
         res.connect(ws)
+
+
+def test_results_copied_through_the_link_are_read_and_written_on(tmp_path):
+    source = Workspace(tmp_path / "source")
+    res.replace_rows(source, "metrics", metric_rows(DCG))
+    copy = Workspace(tmp_path / "copy")
+    shutil.copytree(res.results_dir(source), res.results_dir(copy))  # follows `current`
+    assert not (res.results_dir(copy) / res.CURRENT).is_symlink()
+    assert {r["run_id"] for r in res.read_table(copy, "metrics").to_pylist()} == {DCG}
+    res.replace_rows(copy, "metrics", metric_rows(DRIVE))
+    assert (res.results_dir(copy) / res.CURRENT).is_symlink()
+    assert {r["run_id"] for r in res.read_table(copy, "metrics").to_pylist()} == {DCG, DRIVE}
