@@ -128,7 +128,8 @@ def test_an_empty_radar_log_keeps_the_segment_with_no_lead(tmp_path):
     write_real_segment(_segment_dir(tmp_path / "tree"), RealSegment(radar_rows=False))
     rows = _rows(_prepare(tmp_path, tmp_path / "tree", ANY_LEAD))
     assert len(rows) == 240 and all(r["lead_distance_m"] is None for r in rows)
-    with pytest.raises(InputDataError, match=r"every segment was rejected \(no_lead\)"):
+    strict = r"every segment was rejected \(1 no_lead\); no_lead: raise --max-no-lead-share"
+    with pytest.raises(InputDataError, match=strict):
         _prepare(tmp_path / "strict", tmp_path / "tree")  # the no_lead filter decides
 
 

@@ -6,14 +6,18 @@ query and report tests share.
 
 from __future__ import annotations
 
+import errno
+import os
+import shutil
+
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from pipeline.core.errors import InputDataError
+from pipeline.core.errors import InputDataError, NotFoundError
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
-from tests.factories.results import DCG, DRIVE, metric_rows, write_sample
+from tests.factories.results import DCG, DRIVE, metric_rows, run_row, write_sample
 
 
 def test_replace_rows_replaces_only_the_matching_run_and_split(tmp_path):
@@ -44,8 +48,10 @@ def test_tables_carry_the_schema_and_version(tmp_path):
 
 def test_a_file_of_another_schema_is_refused(tmp_path):
     ws = Workspace(tmp_path)
-    res.results_dir(ws).mkdir(parents=True)
-    pq.write_table(pa.table({"run_id": ["x"]}), res.table_path(ws, "metrics"))
+    res.replace_rows(ws, "metrics", metric_rows(DCG))
+    path = res.table_path(ws, "metrics")
+    path.unlink()
+    pq.write_table(pa.table({"run_id": ["x"]}), path)
     with pytest.raises(InputDataError, match="another results schema"):
         res.replace_rows(ws, "metrics", metric_rows(DCG))
     with pytest.raises(InputDataError, match="another results schema"):
@@ -53,13 +59,34 @@ def test_a_file_of_another_schema_is_refused(tmp_path):
     same_version = pa.schema([("run_id", pa.string())]).with_metadata(
         {res.VERSION_KEY: str(res.SCHEMA_VERSION).encode()}
     )
-    pq.write_table(pa.table({"run_id": ["x"]}, schema=same_version), res.table_path(ws, "metrics"))
+    path.unlink()
+    pq.write_table(pa.table({"run_id": ["x"]}, schema=same_version), path)
     with pytest.raises(InputDataError, match="columns run_id; this tool writes run_id, split"):
         res.connect(ws)
 
 
-def test_views_exist_even_without_files_and_summary_averages_draws(tmp_path):
+@pytest.mark.parametrize("version", [b"1", b"2", b"3"])
+def test_the_flat_layout_of_older_schemas_is_refused_in_one_line(tmp_path, version):
+    """1, 2 and ecosystem's 3 (renamed columns) kept every table directly in results/."""
     ws = Workspace(tmp_path)
+    res.results_dir(ws).mkdir(parents=True)
+    flat = pa.table({"run_id": ["x"]}).replace_schema_metadata({res.VERSION_KEY: version})
+    pq.write_table(flat, res.results_dir(ws) / "metrics.parquet")
+    for call in (lambda: res.connect(ws), lambda: res.replace_rows(ws, "runs", [])):
+        with pytest.raises(InputDataError, match="flat layout of older results schemas") as caught:
+            call()
+        assert "\n" not in str(caught.value) and "move" in str(caught.value)
+
+
+def test_a_workspace_without_results_is_not_found_naming_it(tmp_path):
+    ws = Workspace(tmp_path / "TYPO")
+    with pytest.raises(NotFoundError, match=r"no evaluation results yet in workspace .*TYPO"):
+        res.connect(ws)
+
+
+def test_views_exist_for_tables_without_files_and_summary_averages_draws(tmp_path):
+    ws = Workspace(tmp_path)
+    res.replace_rows(ws, "clip_check", [])
     con = res.connect(ws)
     for name in (*res.TABLES, "metric_summary"):
         assert con.execute(f"select count(*) from {name}").fetchone() == (0,)
@@ -72,6 +99,53 @@ def test_views_exist_even_without_files_and_summary_averages_draws(tmp_path):
         [DCG],
     ).fetchone()
     assert (value, draws) == (pytest.approx(5.5), 2) and std == pytest.approx(0.7071, abs=1e-3)
+
+
+def _counts(ws: Workspace) -> dict:
+    con = res.connect(ws)
+    try:
+        runs = {r for (r,) in con.execute("select run_id from runs").fetchall()}
+        metric_runs = {r for (r,) in con.execute("select distinct run_id from metrics").fetchall()}
+        tables = {n: con.execute(f"select count(*) from {n}").fetchone()[0] for n in res.TABLES}
+    finally:
+        con.close()
+    return {"runs": runs, "metric_runs": metric_runs, "rows": tables}
+
+
+def test_a_failure_between_two_tables_leaves_the_previous_generation_whole(tmp_path, monkeypatch):
+    ws = Workspace(tmp_path)
+    write_sample(ws)
+    before = _counts(ws)
+    pointer = os.readlink(res.results_dir(ws) / res.CURRENT)
+    real_write = pq.write_table
+    written = []
+
+    def full_disk_after_one(table, where, *args, **kwargs):
+        if written:
+            raise OSError(errno.ENOSPC, "No space left on device", str(where))
+        written.append(where)
+        real_write(table, where, *args, **kwargs)
+
+    monkeypatch.setattr(res.pq, "write_table", full_disk_after_one)
+    third = "third00000000003"
+    with pytest.raises(OSError, match="No space left"):
+        res.publish(
+            ws,
+            {"metrics": metric_rows(third), "runs": [run_row(third, "dcg")]},
+        )
+    monkeypatch.undo()
+    assert written, "the first table was written before the failure"
+    assert os.readlink(res.results_dir(ws) / res.CURRENT) == pointer
+    assert _counts(ws) == before and third not in before["metric_runs"]
+    assert before["metric_runs"] <= before["runs"]
+    generations = res.results_dir(ws) / res.GENERATIONS
+    assert not list(generations.glob(f"{res.STAGING_PREFIX}*"))
+
+    res.publish(ws, {"metrics": metric_rows(third), "runs": [run_row(third, "dcg")]})
+    after = _counts(ws)
+    assert after["metric_runs"] == after["runs"] == before["runs"] | {third}
+    assert after["rows"]["concept_topk"] == before["rows"]["concept_topk"]  # linked, not lost
+    assert len(list(generations.glob("g*"))) == res.KEEP_GENERATIONS
 
 
 def test_condition_names():
@@ -101,15 +175,45 @@ def test_a_narrower_re_evaluation_keeps_the_conditions_it_did_not_recompute(tmp_
         assert row["value"] == second.get(key(row), first[key(row)])
 
 
-def test_a_version_1_table_with_bias_rows_asks_for_a_rerun(tmp_path):
-    """Version 1 called |mean error| `bias`; its rows would mix meanings with today's names."""
+@pytest.mark.parametrize("version", [1, 2, 3])
+def test_a_table_of_an_earlier_version_asks_to_move_results_away(tmp_path, version):
+    """1 called |mean error| `bias`; either 2 (generations with `bias`, or mean_error without
+    generations) lacks the other's change, and 3 (generations with runs.task, metrics.task) the
+    renamed columns of 4: their rows would mix meanings with today's."""
     ws = Workspace(tmp_path)
     res.replace_rows(ws, "metrics", metric_rows(DCG))
     path = res.table_path(ws, "metrics")
     table = pq.read_table(path)
-    old = table.schema.with_metadata({res.VERSION_KEY: b"1"})
+    old = table.schema.with_metadata({res.VERSION_KEY: str(version).encode()})
+    path.unlink()
     pq.write_table(table.cast(old), path)
-    with pytest.raises(
-        InputDataError, match=rf"version 1, this tool writes {res.SCHEMA_VERSION}\); move it away"
-    ):
+    expected = rf"version {version}, this tool writes {res.SCHEMA_VERSION}\); move .*results away"
+    for call in (lambda: res.connect(ws), lambda: res.replace_rows(ws, "metrics", [])):
+        with pytest.raises(InputDataError, match=expected) as caught:
+            call()
+        assert "\n" not in str(caught.value)
+
+
+def test_a_generation_without_runs_protocol_is_refused(tmp_path):
+    """A version-2 generation from before runs.protocol (and mean_error) is not read as today's."""
+    ws = Workspace(tmp_path)
+    write_sample(ws)
+    path = res.table_path(ws, "runs")
+    old = pa.schema([f for f in res.RUNS_SCHEMA if f.name != "protocol"])
+    table = pq.read_table(path).drop_columns(["protocol"]).cast(old)
+    path.unlink()
+    pq.write_table(table.replace_schema_metadata({res.VERSION_KEY: b"2"}), path)
+    with pytest.raises(InputDataError, match=r"runs\.parquet was written with another results"):
         res.connect(ws)
+
+
+def test_results_copied_through_the_link_are_read_and_written_on(tmp_path):
+    source = Workspace(tmp_path / "source")
+    res.replace_rows(source, "metrics", metric_rows(DCG))
+    copy = Workspace(tmp_path / "copy")
+    shutil.copytree(res.results_dir(source), res.results_dir(copy))  # follows `current`
+    assert not (res.results_dir(copy) / res.CURRENT).is_symlink()
+    assert {r["run_id"] for r in res.read_table(copy, "metrics").to_pylist()} == {DCG}
+    res.replace_rows(copy, "metrics", metric_rows(DRIVE))
+    assert (res.results_dir(copy) / res.CURRENT).is_symlink()
+    assert {r["run_id"] for r in res.read_table(copy, "metrics").to_pylist()} == {DCG, DRIVE}

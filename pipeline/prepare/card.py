@@ -113,7 +113,7 @@ def render_card(info: dict) -> str:
             f"| {s} | {splits[s]['segments']} | {splits[s]['frames']} |" for s in present
         ),
         "rejected": sum(rejects.values()),
-        "reject_summary": ", ".join(f"{k}: {v}" for k, v in sorted(rejects.items())) or "none",
+        "reject_summary": _reject_summary(rejects, info.get("read_errors", [])),
         "lead_reference": lead_reference(),
         "column_dictionary": column_dictionary(),
         "citations": CITATIONS,
@@ -121,6 +121,17 @@ def render_card(info: dict) -> str:
     }
     body = Template(TEMPLATE.read_text()).substitute(values)
     return str(DatasetCard(f"---\n{data.to_yaml()}\n---\n\n{body}"))
+
+
+def _reject_summary(rejects: dict[str, int], read_errors: list[str]) -> str:
+    """Counts per reason, and a warning when some segments could not even be read."""
+    text = ", ".join(f"{k}: {v}" for k, v in sorted(rejects.items())) or "none"
+    if read_errors:
+        text += (
+            f" ({len(read_errors)} of them unreadable bytes: bad CRC, truncated member or I/O "
+            "error; the source copy is damaged)"
+        )
+    return text
 
 
 def lead_reference() -> str:

@@ -20,6 +20,7 @@ import logging
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pyarrow as pa
 
@@ -35,8 +36,10 @@ from pipeline.core.distribute import (
 from pipeline.core.errors import NotFoundError
 from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import Workspace
+from pipeline.embed import readers
 from pipeline.results import tables as res
 from training import runs as run_layout
+from training.dcg.train import read_saved
 from training.evaluate import tasks
 from training.evaluate.grid import DEFAULT_BATCH, DEFAULT_DEVICE, DEFAULT_SPLIT, Condition, EvalGrid
 from training.evaluate.rows import (
@@ -134,6 +137,7 @@ def evaluate_run(
     started = time.perf_counter()
     loaded = load_run(ws, run, str(resolve_device(device)))
     evaluator = Evaluator(ws, loaded, split, grid, batch_size, engine)
+    grid = evaluator.grid  # with the run's k sizes
     run_id = loaded.ref.id
     keep = evaluator.clean.image_ok
     metric_rows, predictions, topk = [], [], []
@@ -152,12 +156,16 @@ def evaluate_run(
         topk.append(topk_table(run_id, split, scored, keep, max(grid.ks)))
         concept_sets.append(scored.concept_set)
     seconds = time.perf_counter() - started
-    with res.results_lock(ws):
-        res.replace_rows(ws, "metrics", metric_rows)
-        res.replace_rows(ws, "predictions", pa.concat_tables(predictions))
-        res.replace_rows(ws, "concept_topk", pa.concat_tables(topk))
-        res.replace_rows(ws, "concepts", concept_rows(ws, concept_sets))
-        res.replace_rows(ws, "runs", [run_row(ws, evaluator, seconds)])
+    res.publish(
+        ws,
+        {
+            "metrics": metric_rows,
+            "predictions": pa.concat_tables(predictions),
+            "concept_topk": pa.concat_tables(topk),
+            "concepts": concept_rows(ws, concept_sets),
+            "runs": [run_row(ws, evaluator, seconds)],
+        },
+    )
     log.info("evaluated run %s on %s: %d conditions", run_id, split, len(conditions))
     return RunEvaluation(
         run_id,
@@ -167,6 +175,12 @@ def evaluate_run(
         loaded.trained.inputs.clip_untrained,
         headline(metric_rows, grid.ks[0]),
     )
+
+
+def run_concepts(ws: Workspace, run_dir: Path) -> int:
+    """How many concepts a finished run scores (its text embeddings' rows), without its model."""
+    text_id = read_saved(run_dir).inputs.text_embeddings
+    return readers.load_text_embeddings(ws, text_id).shape[0]
 
 
 def evaluate(
@@ -190,8 +204,8 @@ def evaluate(
     spec = DistributorSpec(kind=distributor, workers=workers, address=ray_address)
     check_spec(spec)
     chosen = list(runs) if runs else latest_runs(ws)
-    for ref in chosen:
-        run_layout.find_run(ws, ref)  # an unknown id fails before any work
+    for ref in chosen:  # an unknown id or a k the run cannot have fails before any work
+        grid.for_run(run_concepts(ws, run_layout.find_run(ws, ref).path))
     with open_distributor(spec, ws.root) as engine:
         return [
             evaluate_run(
