@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from pipeline.cli.app import app
+from pipeline.cli.app import app, main
 from pipeline.comma2k19.hub import download_chunks
 from pipeline.comma2k19.segment import discover_dir
 from pipeline.core import ray_engine
@@ -231,10 +231,13 @@ def test_ray_missing_is_a_one_line_error_naming_the_extra(raw_tree, tmp_path, mo
     assert len(lines) == 1 and "pip install -e '.[ray]'" in lines[0]
 
 
-def test_bad_distributor_options_are_usage_errors(raw_tree, tmp_path):
+def test_bad_distributor_options_are_usage_errors(raw_tree, tmp_path, capsys):
     args = ["--workspace", str(tmp_path), "prepare", "--source", "dir", "--path", str(raw_tree)]
-    result = runner.invoke(app, [*args, "--distributor", "spark"])
-    assert result.exit_code == 2 and "--distributor must be one of local, ray" in result.output
+    with pytest.raises(SystemExit) as done:  # a typed choice: click names the bad value
+        main([*args, "--distributor", "spark"])
+    err = capsys.readouterr().err
+    assert done.value.code == 2 and "'spark' is not one of 'local', 'ray'" in err
+    assert "--distributor" in err and len(err.strip().splitlines()) == 1
     result = runner.invoke(app, [*args, "--ray-address", "127.0.0.1:1"])
     assert result.exit_code == 2 and "--ray-address needs --distributor ray" in result.output
 
