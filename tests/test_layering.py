@@ -56,6 +56,8 @@ LAYERS: dict[str, tuple[str, ...]] = {
         "training.drive",
     ),
     "training.evaluate": ("pipeline.core", *CONTRACTS, "concept_sets", "training"),
+    # A study chains train and evaluate over seeds.
+    "training.study": ("pipeline.core", *CONTRACTS, "concept_sets", "training"),
     # The orchestrators of `pipeline train`: the stages they chain.
     "training.settings": ("pipeline.core", "training"),
     "training.stages": ("pipeline.core", "training"),
