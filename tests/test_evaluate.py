@@ -24,10 +24,15 @@ from typer.testing import CliRunner
 from concept_sets import registry
 from pipeline.cli import app
 from pipeline.core.errors import NotFoundError, UsageError
-from pipeline.core.workspace import Workspace, artifact_id
+from pipeline.core.workspace import Workspace
 from pipeline.embed import cache, readers
 from pipeline.results import tables as res
-from tests.factories.toy import toy_identity, toy_model_extra, toy_workspace
+from tests.factories.toy import (
+    publish_noisy_cache,
+    toy_identity,
+    toy_model_extra,
+    toy_workspace,
+)
 from training import runs as run_layout
 from training.dcg.config import preset_config
 from training.dcg.train import load_data, load_trained, train_dcg
@@ -57,33 +62,6 @@ class EvalToy:
     perturbed: dict[float, str]
     dcg: str
     drive: str
-
-
-def _noisy_cache(ws: Workspace, clean_id: str, sigmas: tuple[float, ...]) -> str:
-    """A copy of an image cache that also holds noisy variants at the given sigmas."""
-    source = ws.path(cache.KIND, clean_id)
-    extra = ws.manifest(cache.KIND, clean_id).extra
-    params = {"content": cache.IMAGE, "clip": toy_identity("toy-clip"), "sigmas": list(sigmas)}
-    image_id = artifact_id(cache.KIND, {"dataset": extra["dataset"]}, params, 1)
-    rng = np.random.default_rng(11)
-    with ws.publishing(
-        cache.KIND,
-        image_id,
-        inputs={"dataset": extra["dataset"]},
-        parameters=params,
-        schema_version=cache.SCHEMA_VERSION,
-    ) as (staging, manifest):
-        shutil.copytree(source / cache.INDEX_DIR, staging / cache.INDEX_DIR)
-        (staging / cache.IMAGE_DIR).mkdir()
-        for split in extra["splits"]:
-            clean = np.load(source / cache.image_file(split)).astype(np.float32)
-            np.save(staging / cache.image_file(split), clean.astype(cache.DTYPE))
-            for sigma in sigmas:
-                noisy = clean + 3 * sigma * rng.normal(size=clean.shape)
-                noisy /= np.linalg.norm(noisy, axis=1, keepdims=True)
-                np.save(staging / cache.image_file(split, sigma), noisy.astype(cache.DTYPE))
-        manifest.extra = {**extra, "sigmas": list(sigmas)}
-    return image_id
 
 
 def _perturbed_set(ws: Workspace, base: str, text_id: str, rate: float) -> str:
@@ -125,7 +103,7 @@ def _perturbed_set(ws: Workspace, base: str, text_id: str, rate: float) -> str:
 def _session_toy() -> EvalToy:
     root = Path(tempfile.mkdtemp(prefix="pipeline-test-eval-")) / "ws"
     toy = toy_workspace(root, splits=SMALL, steps=STEPS)
-    image_id = _noisy_cache(toy.ws, toy.embeddings, DEFAULT_P1)
+    image_id = publish_noisy_cache(toy.ws, toy.embeddings, DEFAULT_P1)
     perturbed = {r: _perturbed_set(toy.ws, toy.concepts, toy.text, r) for r in DEFAULT_P2}
     tiny = {"d_model": 16, "heads": 2, "ffn": 32, "head_hidden": 16, "layers": 1}
     config = preset_config("demo", epochs=2, num_threads=1, **tiny)

@@ -184,6 +184,7 @@ def fit(
 ) -> FitOutcome:
     """Train for optim.epochs, resuming from run_dir's last.pt; keep the best by val loss.
 
+    With optim.patience, stop once that many epochs passed without a better val loss.
     meta goes into every checkpoint (run id, stage, config, inputs). epoch_metrics(model, row)
     adds a stage's own entries to each epoch's row after validation.
     """
@@ -227,4 +228,7 @@ def fit(
             write_metrics(run_dir, outcome.history)
             _save_last(run_dir, model, optimizer, outcome, meta)
             bar.update(0, completed=epoch, rate=f"val loss {row['val_loss']:.4f}")
+            if optim.patience is not None and epoch - outcome.best_epoch >= optim.patience:
+                log.info("early stop after epoch %d (best %d)", epoch, outcome.best_epoch)
+                break
     return outcome

@@ -15,11 +15,17 @@ from pipeline.core.errors import UsageError
 
 # Settings that change where or how fast a run goes, not what it computes: kept out of the run id.
 RUNTIME_FIELDS = ("device", "num_threads")
+# Settings added later: left out of the run id while unset, so earlier runs keep their ids.
+OPTIONAL_FIELDS = ("patience",)
 
 
 @dataclass(frozen=True)
 class OptimConfig:
-    """Adam's learning rate and decay, the batch and epoch counts, the seed and the device."""
+    """Adam's learning rate and decay, the batch and epoch counts, the seed and the device.
+
+    patience: stop when the validation loss has not improved for that many epochs (None: run
+    every epoch); the best checkpoint is kept either way.
+    """
 
     lr: float = 1e-5
     weight_decay: float = 1e-5
@@ -28,6 +34,7 @@ class OptimConfig:
     seed: int = 0
     device: str = "cpu"
     num_threads: int | None = None
+    patience: int | None = None
 
     def validate(self) -> OptimConfig:
         """Raise a UsageError naming the option when a value cannot work; return self."""
@@ -37,6 +44,10 @@ class OptimConfig:
             (
                 self.num_threads is None or self.num_threads >= 1,
                 f"--threads must be >= 1, not {self.num_threads}",
+            ),
+            (
+                self.patience is None or self.patience >= 1,
+                f"--patience must be >= 1, not {self.patience}",
             ),
             (
                 bool(DEVICE_PATTERN.fullmatch(self.device)),
@@ -66,7 +77,11 @@ def flat_settings(config: Any) -> dict[str, Any]:
 
 def without_runtime(params: dict[str, Any]) -> dict[str, Any]:
     """Settings without those that do not change results (for a run's content id)."""
-    return {k: v for k, v in params.items() if k not in RUNTIME_FIELDS}
+    return {
+        k: v
+        for k, v in params.items()
+        if k not in RUNTIME_FIELDS and not (k in OPTIONAL_FIELDS and v is None)
+    }
 
 
 def settings_of(cls: type) -> tuple[str, ...]:

@@ -9,3 +9,4 @@ from pipeline.cli import concepts  # noqa: F401
 from pipeline.cli import train  # noqa: F401
 from pipeline.cli import clip  # noqa: F401
 from pipeline.cli import evaluate  # noqa: F401
+from pipeline.cli import study  # noqa: F401

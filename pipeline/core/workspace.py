@@ -45,6 +45,7 @@ KIND_DIRS = {
     "run": "runs",
     "clip": "clip",
     "noisy_clip": "noisy-clip",
+    "study": "studies",
 }
 RECORDED_PACKAGES = (
     "pipeline",

@@ -7,13 +7,14 @@
     results/concepts.parquet      statements by concept-set id (key: set_id)
     results/clip_check.parquet    `pipeline clip check` AUROCs by attribute value
                                   (key: clip, concepts, dataset, split)
+    results/study_summary.parquet `pipeline study`: means over seeds with intervals (key: study_id)
 
 Writing a table replaces the rows whose key matches the new rows and keeps the rest, through a
 temporary file and a rename, so a re-evaluation never duplicates rows and readers never see
 half a file. Each file carries its schema version in the Parquet metadata; a file of another
 schema is refused rather than silently mixed. `connect` opens an in-memory DuckDB whose views
 (`runs`, `metrics`, `predictions`, `concept_topk`, `concepts`, `clip_check`,
-`metric_summary`) read these
+`study_summary`, `metric_summary`) read these
 files, with file access outside results/ disabled and the configuration locked.
 """
 
@@ -156,6 +157,24 @@ CLIP_CHECK_SCHEMA = pa.schema(
         pa.field("checked_at", pa.timestamp("ms", tz="UTC")),
     ]
 )
+# `pipeline study`: one figure per row (kind: cell, paired, instability_reduction, mae_ratio,
+# baseline), mean over seeds and its 95 % interval.
+STUDY_SUMMARY_SCHEMA = pa.schema(
+    [
+        pa.field("study_id", pa.string(), nullable=False),
+        pa.field("kind", pa.string(), nullable=False),
+        pa.field("model", pa.string(), nullable=False),
+        pa.field("perturbation", pa.string(), nullable=False),
+        pa.field("level", pa.float64(), nullable=False),
+        pa.field("task", pa.string(), nullable=False),
+        pa.field("metric", pa.string(), nullable=False),
+        pa.field("k", pa.int32()),
+        pa.field("n", pa.int64(), nullable=False),
+        pa.field("mean", pa.float64()),
+        pa.field("low", pa.float64()),
+        pa.field("high", pa.float64()),
+    ]
+)
 
 
 @dataclass(frozen=True)
@@ -193,6 +212,7 @@ TABLES = {
             ("clip", "concepts", "dataset", "split"),
             "pipeline clip check",
         ),
+        TableSpec("study_summary", STUDY_SUMMARY_SCHEMA, ("study_id",), "pipeline study"),
     )
 }
 # Mean, spread and range over P3's draws (one draw elsewhere): what the report reads.

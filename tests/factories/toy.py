@@ -7,6 +7,7 @@ pipeline/prepare/format.py and pipeline/embed/cache.py, so the tests need no CLI
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -159,6 +160,33 @@ def publish_image_cache(
             "sigmas": [],
             "dim": TOY_DIM,
         }
+    return image_id
+
+
+def publish_noisy_cache(ws: Workspace, clean_id: str, sigmas: tuple[float, ...]) -> str:
+    """A copy of an image cache that also holds noisy variants at the given sigmas."""
+    source = ws.path(cache.KIND, clean_id)
+    extra = ws.manifest(cache.KIND, clean_id).extra
+    params = {"content": cache.IMAGE, "clip": toy_identity("toy-clip"), "sigmas": list(sigmas)}
+    image_id = artifact_id(cache.KIND, {"dataset": extra["dataset"]}, params, 1)
+    rng = np.random.default_rng(11)
+    with ws.publishing(
+        cache.KIND,
+        image_id,
+        inputs={"dataset": extra["dataset"]},
+        parameters=params,
+        schema_version=cache.SCHEMA_VERSION,
+    ) as (staging, manifest):
+        shutil.copytree(source / cache.INDEX_DIR, staging / cache.INDEX_DIR)
+        (staging / cache.IMAGE_DIR).mkdir()
+        for split in extra["splits"]:
+            clean = np.load(source / cache.image_file(split)).astype(np.float32)
+            np.save(staging / cache.image_file(split), clean.astype(cache.DTYPE))
+            for sigma in sigmas:
+                noisy = clean + 3 * sigma * rng.normal(size=clean.shape)
+                noisy /= np.linalg.norm(noisy, axis=1, keepdims=True)
+                np.save(staging / cache.image_file(split, sigma), noisy.astype(cache.DTYPE))
+        manifest.extra = {**extra, "sigmas": list(sigmas)}
     return image_id
 
 

@@ -1,0 +1,65 @@
+"""`pipeline study`: DCG and DRIVE over seeds, with intervals and stability curves."""
+
+from __future__ import annotations
+
+import typer
+
+from pipeline.cli.app import app
+from pipeline.cli.common import DATA_PANEL, handles_errors, out_console, parse_list, workspace_of
+from pipeline.core.errors import PipelineError
+from training.study.config import DEFAULT_MIN_TEST_ROUTES, DEFAULT_SWEEP, PRESETS, StudyConfig
+
+SWEEP_TEXT = ",".join(f"{s:g}" for s in DEFAULT_SWEEP)
+
+
+class StudyIncompleteError(PipelineError):
+    """Some seed of the study failed; the others are kept."""
+
+
+@app.command("study")
+@handles_errors
+def study_command(
+    ctx: typer.Context,
+    dataset: str | None = typer.Option(
+        None, help="Dataset id or name.", rich_help_panel=DATA_PANEL
+    ),
+    embeddings: str | None = typer.Option(
+        None, help="Image cache id or name.", rich_help_panel=DATA_PANEL
+    ),
+    concepts: str = typer.Option("base", help="Concept set.", rich_help_panel=DATA_PANEL),
+    seeds: int | None = typer.Option(None, help="Training seeds (default: the preset's)."),
+    preset: str = typer.Option("demo", help=f"{' | '.join(PRESETS)}."),
+    ablation: bool = typer.Option(False, help="Also Table 2's DRIVE loss subsets per seed."),
+    split_seeds: int = typer.Option(1, help="Route splits (only 1 is supported so far)."),
+    workers: int = typer.Option(1, help="Seeds trained in parallel processes."),
+    min_test_routes: int = typer.Option(
+        DEFAULT_MIN_TEST_ROUTES, help="Refuse a test split with fewer routes."
+    ),
+    sweep: str = typer.Option(SWEEP_TEXT, help="P1 sigmas of the stability curves."),
+) -> None:
+    """Train and evaluate DCG and DRIVE over seeds; print Table 1 with 95 % intervals."""
+    from training.study.stage import run_study  # torch loads only when a study runs
+    from training.study.text import paired_sentences, table1
+
+    config = StudyConfig(
+        dataset=dataset,
+        embeddings=embeddings,
+        concepts=concepts,
+        seeds=seeds,
+        preset=preset,
+        ablation=ablation,
+        split_seeds=split_seeds,
+        workers=workers,
+        min_test_routes=min_test_routes,
+        sweep=tuple(parse_list(sweep, float, "--sweep")),
+    )
+    result = run_study(workspace_of(ctx), config)
+    state = "cache hit" if result.cache_hit else "made"
+    out_console.print(f"{state}: study {result.study_id}", highlight=False)
+    for flag in result.flags:
+        out_console.print(f"[yellow]flag:[/yellow] {flag}", highlight=False)
+    for line in [*table1(result.rows), "", *paired_sentences(result.rows)]:
+        out_console.print(line, highlight=False, soft_wrap=True)
+    if not result.complete:
+        failed = "; ".join(result.failed)
+        raise StudyIncompleteError(f"study {result.study_id} is incomplete: {failed}")

@@ -1,0 +1,160 @@
+"""`pipeline study` on the toy workspace: the summary table, extending and resuming, bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pipeline.cli import app
+from pipeline.core.errors import InputDataError, UsageError
+from pipeline.results import query
+from tests.factories.toy import publish_noisy_cache, toy_workspace
+from training.data import SplitData
+from training.evaluate.grid import EvalGrid
+from training.study import seeds as seed_module
+from training.study.baselines import baseline_metrics, persistence_values
+from training.study.config import StudyConfig
+from training.study.stage import run_study
+
+runner = CliRunner()
+SPLITS = {"train": 4, "validation": 2, "test": 3}
+SWEEP = (0.0, 0.1, 0.2)
+TINY_DCG = {"d_model": 16, "heads": 2, "ffn": 32, "head_hidden": 16, "layers": 1}
+GRID = EvalGrid(p1=(0.1,), p2=(), p3=(), pgd=False, ks=(3,), p3_scope="head")
+
+
+@pytest.fixture
+def toy(tmp_path: Path):
+    made = toy_workspace(tmp_path / "ws", splits=SPLITS, steps=16)
+    image_id = publish_noisy_cache(made.ws, made.embeddings, (0.1, 0.2))
+    return made.ws, image_id, made.concepts
+
+
+def _config(image_id: str, concepts: str, seeds: int, **kw) -> StudyConfig:
+    kw.setdefault("sweep", SWEEP)
+    return StudyConfig(
+        embeddings=image_id,
+        concepts=concepts,
+        seeds=seeds,
+        min_test_routes=3,
+        dcg={**TINY_DCG, "epochs": 2, "num_threads": 1},
+        drive={"epochs": 1, "adapter_hidden": 8, "k1": 3, "k2": 3, "num_threads": 1},
+        **kw,
+    )
+
+
+def _run_dirs(ws) -> int:
+    return sum(1 for p in (ws.root / "runs").iterdir() if not p.name.startswith("."))
+
+
+def test_study_summary_then_one_more_seed(toy):
+    ws, image_id, concepts = toy
+    first = run_study(ws, _config(image_id, concepts, 2), grid=GRID)
+    assert first.complete and len(first.trained) == 4 and _run_dirs(ws) == 4
+    assert (ws.path("study", first.study_id) / "summary.parquet").is_file()
+    table = query.run_query(ws, "select * from study_summary where kind = 'cell'")
+    assert table.rows and "mean" in table.columns
+    clean = [
+        r
+        for r in first.rows
+        if r["kind"] == "cell" and r["model"] == "dcg" and r["perturbation"] == "clean"
+    ]
+    angle = next(r for r in clean if r["task"] == "angle" and r["metric"] == "mae")
+    assert angle["n"] == 2 and angle["low"] <= angle["mean"] <= angle["high"]
+    levels = {r["level"] for r in first.rows if r["perturbation"] == "p1"}
+    assert levels == {0.1, 0.2}  # the sweep's sigmas beside the grid's
+    kinds = {r["kind"] for r in first.rows}
+    assert {"paired", "instability_reduction", "mae_ratio", "baseline"} <= kinds
+    models = {r["model"] for r in first.rows if r["kind"] == "baseline"}
+    assert models == {"mean", "persistence"}
+    assert first.flags  # two epochs cannot beat persistence on the toy
+    second = run_study(ws, _config(image_id, concepts, 3), grid=GRID)
+    assert len(second.trained) == 2 and _run_dirs(ws) == 6
+    assert second.study_id != first.study_id
+    angle3 = next(
+        r
+        for r in second.rows
+        if (r["kind"], r["model"], r["perturbation"], r["task"], r["metric"])
+        == ("cell", "dcg", "clean", "angle", "mae")
+    )
+    assert angle3["n"] == 3
+
+
+def test_interrupted_study_resumes(toy, monkeypatch):
+    ws, image_id, concepts = toy
+    real = seed_module.train_all
+
+    def interrupted(*args, **kw):
+        if kw["dcg"].optim.seed == 1:
+            raise KeyboardInterrupt
+        return real(*args, **kw)
+
+    monkeypatch.setattr(seed_module, "train_all", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_study(ws, _config(image_id, concepts, 2), grid=GRID)
+    assert _run_dirs(ws) == 2
+    monkeypatch.setattr(seed_module, "train_all", real)
+    resumed = run_study(ws, _config(image_id, concepts, 2), grid=GRID)
+    assert resumed.complete and len(resumed.trained) == 2 and _run_dirs(ws) == 4
+
+
+def test_failing_seed_is_reported_and_the_study_incomplete(toy, monkeypatch):
+    ws, image_id, concepts = toy
+    real = seed_module.train_all
+
+    def failing(*args, **kw):
+        if kw["dcg"].optim.seed == 1:
+            raise InputDataError("broken on purpose")
+        return real(*args, **kw)
+
+    monkeypatch.setattr(seed_module, "train_all", failing)
+    result = run_study(ws, _config(image_id, concepts, 2), grid=GRID)
+    assert not result.complete and "seed 1" in result.failed[0]
+    assert "broken on purpose" in result.failed[0]
+    assert not ws.exists("study", result.study_id)
+    cells = [r for r in result.rows if r["kind"] == "cell" and r["model"] == "dcg"]
+    assert cells and all(r["n"] == 1 for r in cells)
+
+
+def test_bad_input(toy):
+    ws, image_id, concepts = toy
+    with pytest.raises(UsageError, match="--seeds 0"):
+        run_study(ws, _config(image_id, concepts, 0))
+    with pytest.raises(UsageError, match="--split-seeds 0"):
+        run_study(ws, _config(image_id, concepts, 1, split_seeds=0))
+    for sigma in (-0.1, math.nan):
+        with pytest.raises(UsageError, match="--sweep sigma"):
+            run_study(ws, StudyConfig(embeddings=image_id, seeds=1, sweep=(0.0, sigma)))
+    with pytest.raises(InputDataError, match=r"test split .* has 3 routes, fewer than"):
+        run_study(ws, StudyConfig(embeddings=image_id, concepts=concepts, seeds=1))
+    with pytest.raises(UsageError, match=r"lacks P1 sigmas 0\.3"):
+        run_study(ws, _config(image_id, concepts, 1, sweep=(0.0, 0.3)), grid=GRID)
+    out = runner.invoke(
+        app, ["--workspace", str(ws.root), "study", "--embeddings", image_id, "--seeds", "0"]
+    )
+    assert out.exit_code != 0 and "--seeds 0" in out.output and "Traceback" not in out.output
+
+
+def test_persistence_is_the_previous_true_value_within_a_segment():
+    signals = np.array([[1.0, 10, 0], [2, np.nan, 0], [3, 30, 0], [5, 50, 0]], np.float32)
+    data = SplitData(
+        "test",
+        np.zeros((4, 2)),
+        signals,
+        ["a", "a", "a", "b"],
+        np.array([0, 1, 2, 0]),
+        np.array([0, 3]),
+        np.array([3, 1]),
+        np.ones(4, bool),
+    )
+    assert persistence_values(data, 0, 9.0).tolist() == [9.0, 1.0, 2.0, 9.0]
+    assert persistence_values(data, 1, 9.0).tolist() == [9.0, 10.0, 9.0, 9.0]
+    got = baseline_metrics(data, data, ("angle",))
+    assert got["persistence"]["angle"]["mae"] == pytest.approx((1.75 + 1 + 1 + 2.25) / 4)
+    assert got["mean"]["angle"]["mae"] == pytest.approx((1.75 + 0.75 + 0.25 + 2.25) / 4)
+    assert json.dumps(got)  # plain floats, ready for a manifest

@@ -1,0 +1,178 @@
+"""`pipeline study`: the DRIVE experiment over seeds, as one library call.
+
+Per seed a DCG run and a DRIVE run from it (with `ablation`, Table 2's loss subsets too), each
+an ordinary cached `pipeline train` run, evaluated on the test split under the full grid plus
+the finer P1 sweep; then the summary over seeds (training/study/aggregate.py) with the two
+baselines scored on the same frames. A complete study is published as `studies/<id>/`
+(manifest and summary.parquet) and its rows go into the `study_summary` results table; a study
+with a failing seed keeps the other seeds' rows there, names the failing runs and is not
+published, so the next call (which trains only what is missing) completes it.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, field, replace
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from pipeline.core.errors import InputDataError, UsageError
+from pipeline.core.pools import run_in_pool
+from pipeline.core.progress import progress_bar
+from pipeline.core.workspace import Workspace, artifact_id
+from pipeline.embed import cache
+from pipeline.prepare import format as fmt
+from pipeline.results import tables as res
+from training.dcg.train import load_data
+from training.evaluate.grid import EvalGrid
+from training.inputs import TrainInputs, resolve_inputs
+from training.settings import Settings, stage_configs
+from training.study import aggregate
+from training.study.baselines import baseline_metrics
+from training.study.config import (
+    KIND,
+    PRESETS,
+    SCHEMA_VERSION,
+    SUMMARY_FILE,
+    TEST_SPLIT,
+    StudyConfig,
+)
+from training.study.seeds import SeedOutcome, run_seed
+
+log = logging.getLogger(__name__)
+
+LARGER_DATASET = (
+    "prepare a larger one, e.g. `pipeline prepare --source synthetic --segments 64 --seconds 30` "
+    "and embed it (README: 'A study over seeds')"
+)
+
+
+@dataclass
+class StudyResult:
+    """What a study made or found: its id, seeds, rows, flags and any failing runs."""
+
+    study_id: str
+    seeds: list[SeedOutcome]
+    rows: list[dict]
+    flags: list[str]
+    cache_hit: bool = False
+    failed: list[str] = field(default_factory=list)
+
+    @property
+    def complete(self) -> bool:
+        return not self.failed
+
+    @property
+    def trained(self) -> list[str]:
+        """The run ids this call trained (not found in the cache)."""
+        return [run for seed in self.seeds for run in seed.trained]
+
+
+def check_test_routes(ws: Workspace, dataset: str, minimum: int) -> int:
+    """The number of routes in the dataset's test split; an InputDataError under `minimum`."""
+    folder = ws.path(fmt.KIND, dataset)
+    if not fmt.split_shards(folder, TEST_SPLIT):
+        raise InputDataError(f"dataset {dataset} has no test split; {LARGER_DATASET}")
+    routes = len(set(fmt.read_split(folder, TEST_SPLIT, ["route_id"])["route_id"].to_pylist()))
+    if routes < minimum:
+        raise InputDataError(
+            f"the test split of dataset {dataset} (split seed 0) has {routes} routes, fewer than "
+            f"--min-test-routes {minimum}; {LARGER_DATASET}"
+        )
+    return routes
+
+
+def study_grid(config: StudyConfig, grid: EvalGrid | None) -> EvalGrid:
+    """The evaluation grid with the P1 sweep's non-zero sigmas added (sigma 0 is clean)."""
+    grid = grid or EvalGrid()
+    sweep = {s for s in config.sweep if s > 0}
+    return replace(grid, p1=tuple(sorted(set(grid.p1) | sweep))).validate()
+
+
+def _check_sigmas(ws: Workspace, inputs: TrainInputs, grid: EvalGrid) -> None:
+    """Fail before any training when the image cache lacks a P1 sigma the study needs."""
+    cached = {round(s, 6) for s in ws.manifest(cache.KIND, inputs.embeddings).extra["sigmas"]}
+    missing = [s for s in grid.p1 if round(s, 6) not in cached]
+    if missing:
+        noise = ",".join(f"{s:g}" for s in grid.p1)
+        lacking = ", ".join(f"{s:g}" for s in missing)
+        raise UsageError(
+            f"image cache {inputs.embeddings} lacks P1 sigmas {lacking}"
+            f"; embed the dataset with them: pipeline embed --dataset {inputs.dataset} "
+            f"--noise {noise}"
+        )
+
+
+def _run_seeds(ws: Workspace, config: StudyConfig, inputs: TrainInputs, grid: EvalGrid):
+    """Every seed's outcome, in seed order; in `config.workers` processes when more than one."""
+    outcomes: list[SeedOutcome] = []
+    seeds = list(range(config.seeds))
+    with progress_bar("study seeds", len(seeds)) as bar:
+
+        def done(outcome: SeedOutcome) -> None:
+            outcomes.append(outcome)
+            bar.update(0, advance=1, rate=f"seed {outcome.seed}")
+
+        if config.workers > 1 and len(seeds) > 1:
+            jobs = [(str(ws.root), config, inputs, grid, seed) for seed in seeds]
+            run_in_pool(run_seed, jobs, workers=min(config.workers, len(seeds)), on_result=done)
+        else:
+            for seed in seeds:
+                done(run_seed(str(ws.root), config, inputs, grid, seed))
+    return sorted(outcomes, key=lambda o: o.seed)
+
+
+def _baselines(ws: Workspace, config: StudyConfig, inputs: TrainInputs) -> tuple[dict, dict]:
+    """The baselines on the test split, and per model whether it reads the telemetry."""
+    preset = PRESETS[config.preset].train_preset
+    dcg, _ = stage_configs(preset, Settings(dcg=config.dcg_settings(0)), {})
+    train = load_data(ws, inputs, "train", dcg.max_steps)
+    test = load_data(ws, inputs, TEST_SPLIT, dcg.max_steps)
+    telemetry = dcg.telemetry == "previous"
+    return baseline_metrics(train, test, dcg.targets), {"telemetry": telemetry}
+
+
+def _publish(ws: Workspace, study_id: str, inputs: TrainInputs, params: dict, result) -> None:
+    """Write studies/<id>/ (manifest and summary.parquet) for a complete study."""
+    table = pa.Table.from_pylist(result.rows, schema=res.STUDY_SUMMARY_SCHEMA)
+    with ws.publishing(
+        KIND, study_id, inputs=inputs.ids(), parameters=params, schema_version=SCHEMA_VERSION
+    ) as (staging, manifest):
+        pq.write_table(table, staging / SUMMARY_FILE)
+        manifest.extra = {
+            "seeds": {str(o.seed): o.runs for o in result.seeds},
+            "flags": result.flags,
+            "complete": True,
+        }
+
+
+def run_study(ws: Workspace, config: StudyConfig, *, grid: EvalGrid | None = None) -> StudyResult:
+    """Train and evaluate every seed that is missing, aggregate, publish; see the module doc."""
+    config = config.validate()
+    inputs = resolve_inputs(
+        ws, dataset=config.dataset, embeddings=config.embeddings, concepts=config.concepts
+    )
+    check_test_routes(ws, inputs.dataset, config.min_test_routes)
+    grid = study_grid(config, grid)
+    _check_sigmas(ws, inputs, grid)
+    params = {**config.id_params(), "grid": asdict(grid)}
+    study_id = artifact_id(KIND, inputs.ids(), params, SCHEMA_VERSION)
+    outcomes = _run_seeds(ws, config, inputs, grid)
+    values = aggregate.seed_values(res.read_table(ws, "metrics"), outcomes)
+    baselines, facts = _baselines(ws, config, inputs)
+    seeds = [o.seed for o in outcomes if o.error is None]
+    rows = aggregate.summary_rows(values, baselines, seeds)
+    telemetry = {label: facts["telemetry"] for label in values}
+    flags = aggregate.flags(values, baselines, telemetry)
+    failed = [f"seed {o.seed}: run {o.failed_run}: {o.error}" for o in outcomes if o.error]
+    result = StudyResult(study_id, outcomes, [{"study_id": study_id, **r} for r in rows], flags)
+    result.failed = failed
+    with res.results_lock(ws):
+        res.replace_rows(ws, "study_summary", result.rows)
+    if result.complete:
+        result.cache_hit = ws.exists(KIND, study_id)
+        _publish(ws, study_id, inputs, params, result)
+    else:
+        log.warning("study %s is incomplete: %d seeds failed", study_id, len(failed))
+    return result
