@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,8 @@ from pipeline.core.errors import InputDataError, UsageError
 from pipeline.results import query
 from tests.factories.toy import publish_noisy_cache, toy_workspace
 from training.data import SplitData
+from training.dcg.config import preset_config
+from training.dcg.train import train_dcg
 from training.evaluate.grid import EvalGrid
 from training.study import seeds as seed_module
 from training.study.baselines import baseline_metrics, persistence_values
@@ -158,3 +161,36 @@ def test_persistence_is_the_previous_true_value_within_a_segment():
     assert got["persistence"]["angle"]["mae"] == pytest.approx((1.75 + 1 + 1 + 2.25) / 4)
     assert got["mean"]["angle"]["mae"] == pytest.approx((1.75 + 0.75 + 0.25 + 2.25) / 4)
     assert json.dumps(got)  # plain floats, ready for a manifest
+
+
+def test_early_stopping_stops_and_is_recorded(toy):
+    ws, image_id, concepts = toy
+    config = preset_config("demo", epochs=60, patience=2, lr=3e-2, num_threads=1, **TINY_DCG)
+    result = train_dcg(ws, embeddings=image_id, concepts=concepts, config=config)
+    assert result.epochs < 60 and result.epochs - result.best_epoch == 2
+    saved = json.loads((result.path / "config.json").read_text())
+    assert saved["config"]["patience"] == 2
+    with pytest.raises(UsageError, match="--patience"):
+        preset_config("demo", patience=0).validate()
+
+
+def test_workers_run_seeds_in_processes(toy):
+    ws, image_id, concepts = toy
+    result = run_study(ws, _config(image_id, concepts, 2, workers=2), grid=GRID)
+    assert result.complete and len(result.trained) == 4 and _run_dirs(ws) == 4
+    serial = run_study(ws, _config(image_id, concepts, 2), grid=GRID)
+    assert serial.study_id == result.study_id and serial.trained == []
+
+
+def test_study_report_tables_curves_and_verdicts(toy):
+    ws, image_id, concepts = toy
+    study = run_study(ws, _config(image_id, concepts, 2), grid=GRID)
+    out = runner.invoke(app, ["--workspace", str(ws.root), "report", "--study", study.study_id])
+    assert out.exit_code == 0, out.output
+    folder = ws.root / "results" / "report" / f"study-{study.study_id}"
+    text = (folder / "table1.md").read_text()
+    assert text.index("**Flags**") < text.index("## Table 1")
+    assert "| dcg | clean |" in text and "baseline: persistence" in text
+    assert re.search(r"\| drive \| p1 0\.1 \| -?\d+\.\d+ \[-?\d+\.\d+, -?\d+\.\d+\]", text)
+    assert re.search(r"- p1 0\.2: DRIVE - DCG angle MAE .* \((excludes|includes) 0\)", text)
+    assert (folder / "stability.png").stat().st_size > 1000

@@ -174,8 +174,14 @@ def report_command(
         None, help="Top-k size to report (default: 10, else the smallest evaluated)."
     ),
     frames: int = typer.Option(3, help="Frames per model in the top-concepts section."),
+    study: str | None = typer.Option(
+        None, help="A study's id or name: its tables with intervals and stability curves."
+    ),
 ) -> None:
     """Table 1 and Table 2 (Markdown), plots (PNG) and top concepts under results/report/."""
+    if study is not None:
+        _study_report(ctx, study)
+        return
     from pipeline.results.report import build_report
 
     chosen = parse_list(runs, str, "--runs") if runs else None
@@ -186,3 +192,14 @@ def report_command(
     out_console.print(f"runs: {', '.join(report.runs)}", highlight=False)
     typer.echo(report.table1)
     typer.echo(report.table2)
+
+
+def _study_report(ctx: typer.Context, study: str) -> None:
+    """`pipeline report --study ID`: write and print the study's report."""
+    from training.study.report import build_study_report
+
+    report = build_study_report(workspace_of(ctx), study)
+    out_console.print(f"report: {report.path}", highlight=False)
+    typer.echo(report.table1)
+    if report.table2:
+        typer.echo(report.table2)

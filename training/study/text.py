@@ -44,20 +44,29 @@ def _k(rows: Sequence[dict]) -> int | None:
     return min(ks) if ks else None
 
 
-def table1(rows: Sequence[dict]) -> list[str]:
-    """Markdown Table 1: per model and condition, MAE per task and V_k, 'mean [low, high]'."""
+def table1(
+    rows: Sequence[dict],
+    *,
+    models: Sequence[str] | None = None,
+    conditions: Sequence[tuple[str, float]] | None = None,
+    baselines: bool = True,
+) -> list[str]:
+    """Markdown Table 1: per model and condition, MAE per task and V_k, 'mean [low, high]'.
+
+    models and conditions narrow it (Table 2: the ablation runs at one P1 sigma).
+    """
     k = _k(rows)
     head = ["model", "condition", *(f"{t} MAE ({UNITS[t]})" for t in TASKS), f"V_{k}"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    models = sorted({r["model"] for r in rows if r["kind"] == CELL})
+    models = models or sorted({r["model"] for r in rows if r["kind"] == CELL})
     for model in models:
-        for perturbation, level in _conditions(rows):
+        for perturbation, level in conditions or _conditions(rows):
             at = {"kind": CELL, "model": model, "perturbation": perturbation, "level": level}
             maes = [_cell(rows, **at, task=t, metric="mae") for t in TASKS]
             overlap = _cell(rows, **at, task="concepts", metric="overlap", k=k)
             label = _label(perturbation, level)
             lines.append("| " + " | ".join([model, label, *maes, overlap]) + " |")
-    for name in BASELINES:
+    for name in BASELINES if baselines else ():
         at = {"kind": BASELINE, "model": name}
         maes = [_cell(rows, **at, task=t, metric="mae").split(" [")[0] for t in TASKS]
         lines.append("| " + " | ".join([f"baseline: {name}", "clean", *maes, "-"]) + " |")
