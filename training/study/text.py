@@ -13,6 +13,7 @@ from training.study.baselines import BASELINES
 
 TASKS = ("angle", "distance")
 UNITS = {"angle": "deg", "distance": "m"}
+FEW_SEEDS = 5  # below this, a percentile bootstrap of the mean is too narrow to trust
 
 
 def _interval(row: dict) -> stats.Interval:
@@ -94,4 +95,10 @@ def paired_sentences(rows: Sequence[dict]) -> list[str]:
                 parts[-1] += f", {what} {_interval(extra).text()}"
         if parts:
             lines.append(f"- {_label(perturbation, level)}: DRIVE - DCG " + "; ".join(parts) + ".")
+    seeds = max((r["n"] for r in rows if r["kind"] == PAIRED), default=0)
+    if 0 < seeds < FEW_SEEDS:
+        lines.append(
+            f"- Only {seeds} paired seeds: a bootstrap over so few values is narrow by "
+            "construction; read these intervals as a sketch, not as evidence."
+        )
     return lines
