@@ -35,6 +35,7 @@ def test_tables_carry_the_schema_and_version(tmp_path):
     write_sample(ws)
     res.replace_rows(ws, "predictions", res.PREDICTIONS_SCHEMA.empty_table())
     res.replace_rows(ws, "clip_check", res.CLIP_CHECK_SCHEMA.empty_table())
+    res.replace_rows(ws, "study_summary", res.STUDY_SUMMARY_SCHEMA.empty_table())
     for name, spec in res.TABLES.items():
         path = res.table_path(ws, name)
         schema = pq.read_schema(path)

@@ -156,6 +156,11 @@ def train_command(
         _optim_help("CPU threads for torch.", "num_threads"),
         OPTIMISER_PANEL,
     ),
+    patience: int | None = _opt(
+        _optim_default("patience"),
+        _optim_help("Stop after this many epochs without a better val loss.", "patience"),
+        OPTIMISER_PANEL,
+    ),
     losses: str = _opt(",".join(DRIVE.losses), "ci,si,co,so, any subset, or none.", DRIVE_PANEL),
     k1: int = _opt(DRIVE.k1, "Top-k of Ci (teacher vs student).", DRIVE_PANEL),
     k2: int = _opt(DRIVE.k2, "Top-k of Si (clean vs perturbed).", DRIVE_PANEL),
