@@ -182,7 +182,8 @@ def test_metrics_agree_with_stored_predictions(etoy):
 
 
 def test_reevaluation_replaces_the_runs_rows(etoy):
-    written = [n for n in res.TABLES if n != "clip_check"]  # clip check writes that one
+    # clip check and study write their own tables
+    written = [n for n in res.TABLES if n not in ("clip_check", "study_summary")]
     evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
     counts = {n: pq.read_metadata(res.table_path(etoy.ws, n)).num_rows for n in written}
     evaluate_run(etoy.ws, etoy.dcg, grid=FAST)
