@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 from pipeline.cli.app import app
 from pipeline.cli.common import DATA_PANEL, handles_errors, out_console, parse_list, workspace_of
 from pipeline.core.errors import PipelineError
+from training.evaluate.grid import P3_MODEL, EvalGrid, check_scope
 from training.study.config import DEFAULT_MIN_TEST_ROUTES, DEFAULT_SWEEP, PRESETS, StudyConfig
 
 SWEEP_TEXT = ",".join(f"{s:g}" for s in DEFAULT_SWEEP)
@@ -36,12 +39,20 @@ def study_command(
         DEFAULT_MIN_TEST_ROUTES, help="Refuse a test split with fewer routes."
     ),
     sweep: str = typer.Option(SWEEP_TEXT, help="P1 sigmas of the stability curves."),
+    config_file: Path | None = typer.Option(
+        None,
+        "--config",
+        help="TOML or JSON DCG/DRIVE settings (as pipeline train reads), over the preset's.",
+    ),
+    p3_scope: str = typer.Option(
+        P3_MODEL, help="P3 perturbs the whole model, CLIP included (model) or the run's (head)."
+    ),
 ) -> None:
     """Train and evaluate DCG and DRIVE over seeds; print Table 1 with 95 % intervals."""
     from training.study.stage import run_study  # torch loads only when a study runs
     from training.study.text import paired_sentences, table1
 
-    config = StudyConfig(
+    study = StudyConfig(
         dataset=dataset,
         embeddings=embeddings,
         concepts=concepts,
@@ -53,7 +64,10 @@ def study_command(
         min_test_routes=min_test_routes,
         sweep=tuple(parse_list(sweep, float, "--sweep")),
     )
-    result = run_study(workspace_of(ctx), config)
+    if config_file is not None:
+        study = study.with_file(config_file)
+    grid = EvalGrid(p3_scope=check_scope(p3_scope))
+    result = run_study(workspace_of(ctx), study, grid=grid)
     state = "cache hit" if result.cache_hit else "made"
     out_console.print(f"{state}: study {result.study_id}", highlight=False)
     for flag in result.flags:

@@ -9,9 +9,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 from pipeline.core.errors import UsageError
+from training.dcg.config import SETTINGS as DCG_SETTINGS
+from training.drive.config import SETTINGS as DRIVE_SETTINGS
+from training.settings import read_settings
 
 KIND = "study"
 SCHEMA_VERSION = 1
@@ -82,6 +86,16 @@ class StudyConfig:
             )
         sweep = tuple(sorted({round(float(s), 6) for s in self.sweep}))
         return replace(self, seeds=seeds, sweep=sweep)
+
+    def with_file(self, path: Path) -> StudyConfig:
+        """The study with a `pipeline train` settings file's DCG and DRIVE settings as overrides
+        (top-level optimiser settings apply to both stages)."""
+        file = read_settings(path)
+        if file.run:
+            raise UsageError(f"--config {path}: a study takes its inputs from its own options")
+        dcg = {k: v for k, v in file.shared.items() if k in DCG_SETTINGS}
+        drive = {k: v for k, v in file.shared.items() if k in DRIVE_SETTINGS}
+        return replace(self, dcg={**dcg, **file.dcg}, drive={**drive, **file.drive})
 
     def dcg_settings(self, seed: int) -> dict[str, Any]:
         """DCG's settings for one seed: the preset's, then the overrides, then the seed."""
