@@ -14,7 +14,8 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.core.errors import InputDataError, UsageError
 from pipeline.results import query
-from tests.factories.toy import publish_noisy_cache, toy_workspace
+from tests.factories.evaluation import noisy_cache
+from tests.factories.toy import toy_workspace
 from training.data import SplitData
 from training.dcg.config import preset_config
 from training.dcg.train import train_dcg
@@ -34,7 +35,7 @@ GRID = EvalGrid(p1=(0.1,), p2=(), p3=(), pgd=False, ks=(3,), p3_scope="head")
 @pytest.fixture
 def toy(tmp_path: Path):
     made = toy_workspace(tmp_path / "ws", splits=SPLITS, steps=16)
-    image_id = publish_noisy_cache(made.ws, made.embeddings, (0.1, 0.2))
+    image_id = noisy_cache(made.ws, made.embeddings, (0.1, 0.2))
     return made.ws, image_id, made.concepts
 
 

@@ -79,14 +79,26 @@ def prepare_command(
     jpeg_quality: int = typer.Option(
         DEFAULTS.jpeg_quality, help="JPEG quality 1-100.", rich_help_panel=FRAMES
     ),
+    grid_start: str = typer.Option(
+        DEFAULTS.grid_start,
+        help="covered: the grid starts at the first frame after every log began | first-frame.",
+        rich_help_panel=FRAMES,
+    ),
     lead_lateral_m: float = typer.Option(
         DEFAULTS.lead_lateral_m, help="Lead lane half-width.", rich_help_panel=FRAMES
     ),
     lead_max_age_s: float = typer.Option(
         DEFAULTS.lead_max_age_s, help="Max radar track age.", rich_help_panel=FRAMES
     ),
+    lead_max_distance_m: float = typer.Option(
+        DEFAULTS.lead_max_distance_m,
+        help="Radar tracks farther than this are no lead.",
+        rich_help_panel=FRAMES,
+    ),
     can_max_gap_s: float = typer.Option(
-        DEFAULTS.can_max_gap_s, help="Max CAN sample gap.", rich_help_panel=FRAMES
+        DEFAULTS.can_max_gap_s,
+        help="Max CAN sample gap, and how long the last sample is held.",
+        rich_help_panel=FRAMES,
     ),
     max_frame_offset_s: float = typer.Option(
         DEFAULTS.max_frame_offset_s,
@@ -142,8 +154,10 @@ def prepare_command(
         size=size,
         resize=resize,
         jpeg_quality=jpeg_quality,
+        grid_start=grid_start,
         lead_lateral_m=lead_lateral_m,
         lead_max_age_s=lead_max_age_s,
+        lead_max_distance_m=lead_max_distance_m,
         can_max_gap_s=can_max_gap_s,
         max_frame_offset_s=max_frame_offset_s,
         max_zero_speed_share=max_zero_speed_share,

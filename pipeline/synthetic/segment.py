@@ -79,11 +79,23 @@ def _clock(rng: np.random.Generator, start: float, end: float, hz: float, jitter
     return t[: int(np.searchsorted(t, end)) + 1]
 
 
-def _can_clock(rng: np.random.Generator, first: float, last: float) -> np.ndarray:
-    """A CAN signal's own clock, starting a little before the video and ending after it."""
-    return _clock(
-        rng, first - rng.uniform(0.1, 0.6), last + rng.uniform(0.1, 0.6), CAN_HZ, CAN_JITTER_S
-    )
+def _log_clock(
+    rng: np.random.Generator,
+    span: tuple[float, float],
+    lead_s: tuple[float, float],
+    delay_s: float,
+    hz_jitter: tuple[float, float],
+) -> np.ndarray:
+    """A log's own clock around the video span (first, last frame time).
+
+    It starts lead_s (drawn) before the first frame, or delay_s after it when delay_s > 0, and
+    ends lead_s after the last frame; both draws are made either way, so a segment's other
+    arrays do not depend on the delay.
+    """
+    first, last = span
+    before, after = rng.uniform(*lead_s), rng.uniform(*lead_s)
+    start = first + delay_s if delay_s > 0 else first - before
+    return _clock(rng, start, last + after, *hz_jitter)
 
 
 def _frame_clock(rng: np.random.Generator, spec: SegmentSpec) -> np.ndarray:
@@ -129,7 +141,8 @@ def radar_arrays(spec: SegmentSpec, sig: RouteSignals, t: np.ndarray) -> tuple:
         new = visible[1:] & ~visible[:-1]
         keep = visible[1:]
         block = np.full((int(keep.sum()), layout.RADAR_COLUMNS), np.nan)
-        block[:, layout.RADAR_FORWARD] = forward[1:][keep]
+        # Radar convention: lead_distance_m = RADAR_FORWARD + LEAD_DISTANCE_OFFSET_M.
+        block[:, layout.RADAR_FORWARD] = forward[1:][keep] - layout.LEAD_DISTANCE_OFFSET_M
         block[:, layout.RADAR_LATERAL] = lateral[1:][keep]
         block[:, layout.RADAR_REL_SPEED] = rate[1:][keep]
         block[:, layout.RADAR_ADDRESS] = address[1:][keep]
@@ -220,20 +233,21 @@ def save_array(path: Path, array: np.ndarray) -> None:
         np.save(fh, array)
 
 
-def render_segment(out_dir: Path, spec: SegmentSpec) -> None:
-    """Write one Comma2k19 segment folder (video, frame times, CAN, radar, scene.json)."""
+def segment_arrays(spec: SegmentSpec) -> tuple[dict[str, np.ndarray], RouteSignals, np.ndarray]:
+    """A segment's arrays by layout name, its route's signals and its video frame times."""
     rng = np.random.default_rng([spec.seed, 10])
     sig = RouteSignals(spec.route_seed, spec.route_time_s + spec.frames * FRAME_DT + 10.0)
     times = _frame_clock(rng, spec)
-    t_frames = times[: spec.frames]
-    first, last = float(times[0]), float(times[-1])
-    speed_t, steering_t = (_can_clock(rng, first, last) for _ in range(2))
+    span = (float(times[0]), float(times[-1]))
+    can = (CAN_HZ, CAN_JITTER_S)
+    speed_t, steering_t = (
+        _log_clock(rng, span, (0.1, 0.6), spec.log_delay_s, can) for _ in range(2)
+    )
     speed = sig.speed_mps(spec.route_time(speed_t)) + rng.normal(0.0, SPEED_NOISE, len(speed_t))
     steering = sig.steering_deg(spec.route_time(steering_t))
     steering = np.round(steering + rng.normal(0.0, STEERING_NOISE, len(steering_t)), 1)
-    radar_t = _clock(
-        rng, first - rng.uniform(0.05, 0.3), last + rng.uniform(0.05, 0.3), RADAR_HZ, RADAR_JITTER_S
-    )
+    radar_clock = (RADAR_HZ, RADAR_JITTER_S)
+    radar_t = _log_clock(rng, span, (0.05, 0.3), spec.log_delay_s, radar_clock)
     arrays = {
         layout.FRAME_TIMES: times[: spec.frames + spec.frame_times_delta],
         layout.SPEED_T: speed_t,
@@ -242,9 +256,16 @@ def render_segment(out_dir: Path, spec: SegmentSpec) -> None:
         layout.STEERING_VALUE: steering,
     }
     arrays[layout.RADAR_T], arrays[layout.RADAR_VALUE] = radar_arrays(spec, sig, radar_t)
+    arrays = {k: np.ascontiguousarray(v, np.float64) for k, v in arrays.items()}
+    return arrays, sig, times[: spec.frames]
+
+
+def render_segment(out_dir: Path, spec: SegmentSpec) -> None:
+    """Write one Comma2k19 segment folder (video, frame times, CAN, radar, scene.json)."""
+    arrays, sig, t_frames = segment_arrays(spec)
     out_dir.mkdir(parents=True, exist_ok=True)
     for name, array in arrays.items():
-        save_array(out_dir / name, np.ascontiguousarray(array, np.float64))
+        save_array(out_dir / name, array)
     (out_dir / layout.SCENE_FILE).write_text(json.dumps(scene_record(spec, sig, t_frames)))
     renderer = Renderer(look_of(spec))
     states = frame_states(spec, sig, t_frames)

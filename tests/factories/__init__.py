@@ -1,1 +1,2 @@
-"""Test factories: raw trees, datasets, the toy workspace, caches, results; bench uses them too."""
+"""Test factories: raw trees, datasets, the toy and evaluation workspaces, caches, results;
+bench uses them too."""
