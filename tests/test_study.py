@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ from typer.testing import CliRunner
 from pipeline.cli import app
 from pipeline.core.errors import InputDataError, UsageError
 from pipeline.results import query
-from tests.factories.evaluation import noisy_cache
+from tests.factories.evaluation import eval_toy, noisy_cache
 from tests.factories.toy import toy_workspace
 from training.data import SplitData
 from training.dcg.config import preset_config
@@ -195,3 +196,23 @@ def test_study_report_tables_curves_and_verdicts(toy):
     assert re.search(r"\| drive \| p1 0\.1 \| -?\d+\.\d+ \[-?\d+\.\d+, -?\d+\.\d+\]", text)
     assert re.search(r"- p1 0\.2: DRIVE - DCG angle MAE .* \((excludes|includes) 0\)", text)
     assert (folder / "stability.png").stat().st_size > 1000
+
+
+def test_study_command_prints_table1_and_query_sees_it(tmp_path):
+    shutil.copytree(eval_toy().ws.root, tmp_path / "ws")
+    settings = tmp_path / "tiny.toml"
+    settings.write_text(
+        "num_threads = 1\n[dcg]\nd_model = 16\nheads = 2\nffn = 32\nhead_hidden = 16\n"
+        "layers = 1\nepochs = 2\n[drive]\nepochs = 1\nadapter_hidden = 8\nk1 = 3\nk2 = 3\n"
+    )
+    toy = eval_toy()
+    args = ["--workspace", str(tmp_path / "ws"), "study", "--embeddings", toy.embeddings]
+    args += ["--concepts", toy.concepts, "--seeds", "2", "--min-test-routes", "2", "--k", "3"]
+    args += ["--sweep", "0,0.08,0.1", "--config", str(settings), "--p3-scope", "head"]
+    out = runner.invoke(app, args)
+    assert out.exit_code == 0, out.output
+    assert "made: study" in out.output and "| dcg | clean |" in out.output
+    assert "baseline: persistence" in out.output and "DRIVE - DCG" in out.output
+    sql = "select count(*) from study_summary where kind = 'paired' and perturbation = 'p2'"
+    got = runner.invoke(app, ["--workspace", str(tmp_path / "ws"), "query", "-f", "csv", sql])
+    assert got.exit_code == 0 and int(got.output.strip().splitlines()[-1]) > 0, got.output

@@ -44,6 +44,7 @@ def study_command(
         "--config",
         help="TOML or JSON DCG/DRIVE settings (as pipeline train reads), over the preset's.",
     ),
+    k: str = typer.Option("10", help="Top-k sizes of the overlap, comma-separated."),
     p3_scope: str = typer.Option(
         P3_MODEL, help="P3 perturbs the whole model, CLIP included (model) or the run's (head)."
     ),
@@ -66,7 +67,7 @@ def study_command(
     )
     if config_file is not None:
         study = study.with_file(config_file)
-    grid = EvalGrid(p3_scope=check_scope(p3_scope))
+    grid = EvalGrid(ks=tuple(parse_list(k, int, "--k")), p3_scope=check_scope(p3_scope))
     result = run_study(workspace_of(ctx), study, grid=grid)
     state = "cache hit" if result.cache_hit else "made"
     out_console.print(f"{state}: study {result.study_id}", highlight=False)
