@@ -10,6 +10,7 @@ from typing import Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from pipeline.core.errors import PipelineError
 from pipeline.core.workspace import Workspace
@@ -65,7 +66,7 @@ def os_error_message(exc: OSError) -> str:
 
 def _fail(message: str, code: int) -> typer.Exit:
     logging.getLogger("pipeline").debug("error detail", exc_info=True)
-    err_console.print(f"[red]error:[/red] {message}", highlight=False, soft_wrap=True)
+    err_console.print(f"[red]error:[/red] {escape(message)}", highlight=False, soft_wrap=True)
     return typer.Exit(code)
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from pipeline.cli.app import app
+from pipeline.cli.cluster import distributor_option, ray_address_option
 from pipeline.cli.common import (
     DATA_PANEL,
     OUTPUT_PANEL,
@@ -125,7 +126,7 @@ def prepare_command(
     ),
     workers: int = typer.Option(
         default_of(prepare, "workers"),
-        help="Worker processes over segments.",
+        help="Worker processes over segments (the CPUs of a local Ray instance).",
         rich_help_panel=OUTPUT_PANEL,
     ),
     num_shards: int = typer.Option(
@@ -141,6 +142,8 @@ def prepare_command(
     name: str | None = typer.Option(
         None, help="Alias for the dataset.", rich_help_panel=OUTPUT_PANEL
     ),
+    distributor: str = distributor_option(),
+    ray_address: str | None = ray_address_option(),
 ) -> None:
     """Comma2k19 (hub, zip, folder or synthetic) to a prepared dataset of Parquet shards.
 
@@ -185,6 +188,8 @@ def prepare_command(
         num_shards=num_shards,
         shard_index=shard_index,
         name=name,
+        distributor=distributor,
+        ray_address=ray_address,
     )
     _print_result(result)
 

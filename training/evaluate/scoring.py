@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from concept_sets.layout import KIND as CONCEPTS_KIND
+from pipeline.core.distribute import Distributor, LocalDistributor
 from pipeline.core.errors import InputDataError, NotFoundError, PipelineError
 from pipeline.core.workspace import Workspace
 from pipeline.embed import readers
@@ -115,8 +116,17 @@ def _with_concepts(model, text: torch.Tensor):
 class Evaluator:
     """Scores one loaded run under every condition of a grid."""
 
-    def __init__(self, ws: Workspace, run: LoadedRun, split: str, grid: EvalGrid, batch_size: int):
+    def __init__(
+        self,
+        ws: Workspace,
+        run: LoadedRun,
+        split: str,
+        grid: EvalGrid,
+        batch_size: int,
+        engine: Distributor | None = None,
+    ):
         self.ws, self.run, self.split, self.grid, self.batch_size = ws, run, split, grid, batch_size
+        self.engine = engine or LocalDistributor(1)  # runs the P2 retrains
         self.model = run.trained.model
         self.inputs = run.trained.inputs
         self.max_steps = self.model.spec.max_steps
@@ -164,7 +174,7 @@ class Evaluator:
         return model, replace(self.own_clean, images=images)
 
     def _retrained(self, ws: Workspace, run: LoadedRun) -> dict:
-        """`--p2 retrain`: the run's recipe retrained on each perturbed set (p2_retrain)."""
+        """`--p2 retrain`: the run's recipe retrained per perturbed set, one engine job a set."""
         parent = None
         if run.saved.get("stage") == "drive" and run.teacher is not None:
             parent = run.teacher.config.to_dict()
@@ -176,6 +186,7 @@ class Evaluator:
             inputs=self.inputs,
             sets=self.p2_sets,
             device=str(self.model.g.text.device),
+            engine=self.engine,
         )
 
     def conditions(self) -> list[Condition]:
