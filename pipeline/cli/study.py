@@ -8,15 +8,11 @@ import typer
 
 from pipeline.cli.app import app
 from pipeline.cli.common import DATA_PANEL, handles_errors, out_console, parse_list, workspace_of
-from pipeline.core.errors import PipelineError
+from pipeline.core.errors import IncompleteError
 from training.evaluate.grid import P3_MODEL, EvalGrid, check_scope
 from training.study.config import DEFAULT_MIN_TEST_ROUTES, DEFAULT_SWEEP, PRESETS, StudyConfig
 
 SWEEP_TEXT = ",".join(f"{s:g}" for s in DEFAULT_SWEEP)
-
-
-class StudyIncompleteError(PipelineError):
-    """Some seed of the study failed; the others are kept."""
 
 
 @app.command("study")
@@ -49,7 +45,11 @@ def study_command(
         P3_MODEL, help="P3 perturbs the whole model, CLIP included (model) or the run's (head)."
     ),
 ) -> None:
-    """Train and evaluate DCG and DRIVE over seeds; print Table 1 with 95 % intervals."""
+    """Train and evaluate DCG and DRIVE over seeds; print Table 1 with 95 % intervals.
+
+    \f
+    Long only because typer declares each option in the signature; the body builds and calls.
+    """
     from training.study.stage import run_study  # torch loads only when a study runs
     from training.study.text import paired_sentences, table1
 
@@ -77,4 +77,4 @@ def study_command(
         out_console.print(line, highlight=False, soft_wrap=True)
     if not result.complete:
         failed = "; ".join(result.failed)
-        raise StudyIncompleteError(f"study {result.study_id} is incomplete: {failed}")
+        raise IncompleteError(f"study {result.study_id} is incomplete: {failed}")

@@ -50,3 +50,9 @@ class ClusterError(PipelineError):
     """The distributed engine is unreachable, or a node cannot see the workspace."""
 
     exit_code = 9
+
+
+class IncompleteError(PipelineError):
+    """Part of a multi-run job failed; the parts that worked are kept (e.g. a study's seeds)."""
+
+    exit_code = 10
