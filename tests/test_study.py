@@ -36,7 +36,7 @@ GRID = EvalGrid(p1=(0.1,), p2=(), p3=(), pgd=False, ks=(3,), p3_scope="head")
 @pytest.fixture
 def toy(tmp_path: Path):
     made = toy_workspace(tmp_path / "ws", splits=SPLITS, steps=16)
-    image_id = noisy_cache(made.ws, made.embeddings, (0.1, 0.2))
+    image_id = noisy_cache(made.ws, made.embeddings, (0.03, 0.08, 0.1, 0.2))
     return made.ws, image_id, made.concepts
 
 
@@ -216,3 +216,17 @@ def test_study_command_prints_table1_and_query_sees_it(tmp_path):
     sql = "select count(*) from study_summary where kind = 'paired' and perturbation = 'p2'"
     got = runner.invoke(app, ["--workspace", str(tmp_path / "ws"), "query", "-f", "csv", sql])
     assert got.exit_code == 0 and int(got.output.strip().splitlines()[-1]) > 0, got.output
+
+
+def test_study_command_reports_a_failing_seed_and_exits_10(toy, monkeypatch):
+    ws, image_id, concepts = toy
+
+    def failing(*args, **kw):
+        raise InputDataError("broken on purpose")
+
+    monkeypatch.setattr(seed_module, "train_all", failing)
+    args = ["--workspace", str(ws.root), "study", "--embeddings", image_id, "--concepts"]
+    args += [concepts, "--seeds", "1", "--min-test-routes", "3", "--sweep", "0,0.1,0.2"]
+    out = runner.invoke(app, args)
+    assert out.exit_code == 10
+    assert "is incomplete: seed 0: run " in out.output and "broken on purpose" in out.output
