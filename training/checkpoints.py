@@ -14,8 +14,8 @@ from typing import Any
 
 import torch
 
+from pipeline.core.disk import save_torch
 from pipeline.core.errors import InputDataError, NotFoundError
-from pipeline.core.workspace import atomic_path
 from training.model import DCGModel, ModelSpec
 
 CHECKPOINT_FORMAT = 1
@@ -23,10 +23,12 @@ CLIP_TOWER = "clip_visual"  # a DRIVE student's submodule name for a fine-tuned 
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    """Write a checkpoint through a temporary file and a rename (never half a file)."""
+    """Write a checkpoint through a temporary file and a rename (never half a file).
+
+    A full disk is an OSError (the CLI's exit 8), not torch's RuntimeError.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        torch.save({"format": CHECKPOINT_FORMAT, **payload}, tmp)
+    save_torch({"format": CHECKPOINT_FORMAT, **payload}, path)
 
 
 def load_checkpoint(path: Path, device: torch.device | str = "cpu") -> dict[str, Any]:

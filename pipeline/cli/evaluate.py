@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 from pipeline.cli.app import app
@@ -25,6 +27,7 @@ from training.drive.config import DriveConfig
 from training.evaluate.grid import (
     DEFAULT_BATCH,
     DEFAULT_DEVICE,
+    DEFAULT_K,
     DEFAULT_P1,
     DEFAULT_P2,
     DEFAULT_P3,
@@ -108,9 +111,10 @@ def evaluate_command(
         help=f"PGD radius (default: the run's training eps, else {DriveConfig.pgd_eps:g}).",
         rich_help_panel=PGD_PANEL,
     ),
-    k: str = typer.Option(
-        _tuple(GRID_DEFAULTS.ks),
-        help="Top-k sizes for the overlap, comma-separated.",
+    k: str | None = typer.Option(
+        None,
+        help=f"Top-k sizes for the overlap, comma-separated (default: {_tuple(DEFAULT_K)}, "
+        "capped at the run's concept count).",
         rich_help_panel=GRID,
     ),
     seed: int = typer.Option(
@@ -130,7 +134,7 @@ def evaluate_command(
     distributor: str = distributor_option(),
     ray_address: str | None = ray_address_option(),
 ) -> None:
-    """Evaluate runs clean and under P1/P2/P3/PGD; write results/*.parquet.
+    """Evaluate runs clean and under P1/P2/P3/PGD; write the results tables.
 
     \f
     Long only because typer declares each option in the signature; the body builds and calls.
@@ -146,7 +150,7 @@ def evaluate_command(
         "p3_draws": p3_draws,
         "p3_scope": p3_scope,
         "pgd_eps": pgd_eps,
-        "ks": tuple(parse_list(k, int, "--k")),
+        "ks": tuple(parse_list(k, int, "--k")) if k is not None else None,
     }
     grid = EvalGrid(pgd=pgd, seed=seed, **{n: v for n, v in given.items() if v is not None})
     found = evaluate(
@@ -175,13 +179,18 @@ def evaluate_command(
 @handles_errors
 def query_command(
     ctx: typer.Context,
-    sql: str = typer.Argument(..., help="A SELECT over the results views."),
-    format: str = typer.Option("table", "--format", "-f", help="table | csv | json."),
+    sql: str | None = typer.Argument(
+        None, help="A SELECT over the results views; '-' reads it from stdin."
+    ),
+    file: Path | None = typer.Option(
+        None, "--file", "-f", help="Read the SQL from a file (for long queries or -- comments)."
+    ),
+    format: str = typer.Option("table", "--format", help="table | csv | json."),
 ) -> None:
     """Read-only SQL (DuckDB) over the results tables."""
     from pipeline.results.query import format_result, run_query
 
-    text = format_result(run_query(workspace_of(ctx), sql), format)
+    text = format_result(run_query(workspace_of(ctx), sql=sql, file=file), format)
     typer.echo(text)
 
 

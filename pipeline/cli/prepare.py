@@ -35,6 +35,12 @@ def _print_result(result: PrepareResult) -> None:
         out_console.print(f"frames: {frames}", highlight=False)
         rejected = ", ".join(f"{k} {v}" for k, v in result.rejected.items()) or "none"
         out_console.print(f"rejected segments: {rejected}", highlight=False)
+    if result.read_errors:
+        out_console.print(
+            f"warning: {len(result.read_errors)} segment(s) could not be read (bad CRC, truncated "
+            "member or I/O error): the source copy is damaged; re-download it",
+            highlight=False,
+        )
 
 
 @app.command("prepare")
@@ -101,6 +107,11 @@ def prepare_command(
         help="Max CAN sample gap, and how long the last sample is held.",
         rich_help_panel=FRAMES,
     ),
+    max_frame_mismatch: int = typer.Option(
+        DEFAULTS.max_frame_mismatch,
+        help="Reject segments with this many fewer decoded frames than frame times.",
+        rich_help_panel=FILTERS,
+    ),
     max_frame_offset_s: float = typer.Option(
         DEFAULTS.max_frame_offset_s,
         help="Reject segments whose kept frame is this far off grid.",
@@ -162,6 +173,7 @@ def prepare_command(
         lead_max_age_s=lead_max_age_s,
         lead_max_distance_m=lead_max_distance_m,
         can_max_gap_s=can_max_gap_s,
+        max_frame_mismatch=max_frame_mismatch,
         max_frame_offset_s=max_frame_offset_s,
         max_zero_speed_share=max_zero_speed_share,
         max_no_lead_share=max_no_lead_share,

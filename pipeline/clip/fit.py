@@ -17,9 +17,9 @@ from pipeline.clip.captions import FrameCaptions
 from pipeline.clip.models import ClipModel
 from pipeline.clip.train_config import TrainConfig
 from pipeline.clip.train_frames import TrainFrames
+from pipeline.core.disk import save_torch
 from pipeline.core.errors import InputDataError
 from pipeline.core.progress import progress_bar
-from pipeline.core.workspace import atomic_path
 
 if TYPE_CHECKING:
     import torch
@@ -155,11 +155,8 @@ def _step_tokens(tokens: tuple, rows: Any) -> Any:
 
 
 def _save_state(path: Path, state: dict) -> None:
-    import torch
-
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        torch.save(state, tmp)
+    save_torch(state, path)
 
 
 def _optimiser(clip: ClipModel, config: TrainConfig, total: int):

@@ -18,9 +18,12 @@ from typing import BinaryIO
 import numpy as np
 
 from pipeline.comma2k19 import layout
-from pipeline.core.errors import InputDataError
+from pipeline.core.errors import InputDataError, NotFoundError
 
 SEGMENT_MARKERS = ("global_pose", "processed_log", layout.VIDEO)
+# What reading a file or a zip member raises when its bytes cannot be read (bad CRC-32, a
+# truncated member, an I/O error), as opposed to bytes that were read but do not parse.
+READ_ERRORS = (OSError, EOFError, zipfile.BadZipFile)
 
 
 @dataclass(frozen=True)
@@ -48,12 +51,17 @@ class Rejection:
 
 
 class SegmentDataError(InputDataError):
-    """One segment's data is unusable; prepare records it as a rejection with this reason."""
+    """One segment's data is unusable; prepare records it as a rejection with this reason.
 
-    def __init__(self, reason: str, detail: str) -> None:
+    `read_error` marks bytes that could not be read at all (an I/O-level fault of the source,
+    which a fresh copy may not have), as opposed to bytes that were read and are malformed.
+    """
+
+    def __init__(self, reason: str, detail: str, *, read_error: bool = False) -> None:
         super().__init__(f"{reason}: {detail}")
         self.reason = reason
         self.detail = detail
+        self.read_error = read_error
 
 
 def _chunk_of(parts: tuple[str, ...], default: int) -> int:
@@ -97,21 +105,43 @@ def discover_dir(root: Path) -> list[SegmentRef]:
 
 def discover_dir_with_duplicates(root: Path) -> tuple[list[SegmentRef], list[Rejection]]:
     """Segment folders under root, one per segment id; later copies of an id are rejections."""
+    if not root.exists():
+        raise NotFoundError(f"{root}: no such folder")
     if not root.is_dir():
         raise InputDataError(f"{root} is not a folder")
     folders: dict[str, SegmentRef] = {}
+    misnamed: dict[str, Rejection] = {}
     for marker in SEGMENT_MARKERS:
         for path in root.rglob(marker):
             folder = path.parent
             parts = folder.relative_to(root.parent).parts
-            if len(parts) >= 2 and parts[-1].isdigit():
+            if len(parts) < 2:
+                continue
+            if is_segment_name(parts[-1]):
                 folders.setdefault(str(folder), _ref(parts, str(folder), ""))
-    if not folders:
+            else:
+                misnamed.setdefault(str(folder), bad_segment_name(parts, str(folder)))
+    if not folders and not misnamed:
         raise InputDataError(
             f"{root} is not a Comma2k19 tree: no segment folders "
             "(<dongle>|<route>/<segment>/ holding video.hevc or global_pose/)"
         )
-    return _one_per_segment(folders)
+    refs, duplicates = _one_per_segment(folders)
+    return refs, [misnamed[k] for k in sorted(misnamed)] + duplicates
+
+
+def is_segment_name(name: str) -> bool:
+    """True for a segment folder name: a number in ASCII digits."""
+    return layout.SEGMENT_NAME_RE.fullmatch(name) is not None
+
+
+def bad_segment_name(parts: tuple[str, ...], location: str) -> Rejection:
+    """The rejection of a folder that holds segment files but is not named by a number."""
+    return Rejection(
+        f"{route_id_of(parts[-2])}/{parts[-1]}",
+        "bad_segment_name",
+        f"{location}: segment folders are named by their number in ASCII digits, not {parts[-1]!r}",
+    )
 
 
 def _location(ref: SegmentRef) -> str:
@@ -152,23 +182,28 @@ def discover_zip(path: Path) -> tuple[list[SegmentRef], list[Rejection]]:
         with zipfile.ZipFile(path) as archive:
             names = archive.namelist()
     except FileNotFoundError:
-        raise InputDataError(f"{path}: no such file") from None
+        raise NotFoundError(f"{path}: no such file") from None
     except (zipfile.BadZipFile, OSError) as exc:
         raise InputDataError(f"{path} is truncated or not a zip archive ({exc})") from None
     found: dict[str, SegmentRef] = {}
     unsafe = []
+    misnamed: dict[str, Rejection] = {}
     for name in names:
         if is_unsafe_member(name):
             unsafe.append(Rejection(name, "unsafe_member_name", "absolute path or '..' in a zip"))
             continue
         parts = _segment_parts(member_path(name).parts)
-        if parts and parts[-1].isdigit():
-            prefix = "/".join(parts) + "/"
+        if not parts:
+            continue
+        prefix = "/".join(parts) + "/"
+        if is_segment_name(parts[-1]):
             found.setdefault(prefix, _ref(parts, str(path), prefix, zip_chunk(path)))
-    if not found:
+        else:
+            misnamed.setdefault(prefix, bad_segment_name(parts, f"{path}:{prefix}"))
+    if not found and not misnamed:
         raise InputDataError(f"{path} holds no Comma2k19 segments")
     refs, duplicates = _one_per_segment(found)
-    return refs, unsafe + duplicates
+    return refs, unsafe + [misnamed[k] for k in sorted(misnamed)] + duplicates
 
 
 class SegmentFiles:
@@ -195,11 +230,19 @@ class SegmentFiles:
         """One npy array; a missing or unreadable one is a SegmentDataError."""
         if not self.has(name):
             raise SegmentDataError("missing_array", f"{self.ref.segment_id} has no {name}")
+        data = self._read("unreadable_array", name)
+        try:
+            return np.load(io.BytesIO(data), allow_pickle=False)
+        except (ValueError, OSError, EOFError) as exc:
+            raise SegmentDataError("unreadable_array", f"{name}: {exc}") from None
+
+    def _read(self, reason: str, name: str) -> bytes:
+        """All bytes of one file; a failure to read them is a read_error rejection."""
         try:
             with self._open(name) as fh:
-                return np.load(io.BytesIO(fh.read()), allow_pickle=False)
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
-            raise SegmentDataError("unreadable_array", f"{name}: {exc}") from None
+                return fh.read()
+        except READ_ERRORS as exc:
+            raise SegmentDataError(reason, f"{name}: {exc}", read_error=True) from None
 
     def open_video(self) -> BinaryIO:
         if not self.has(layout.VIDEO):
@@ -214,10 +257,10 @@ class SegmentFiles:
         """
         if not self.has(layout.SCENE_FILE):
             return None
+        data = self._read("unreadable_scene", layout.SCENE_FILE)
         try:
-            with self._open(layout.SCENE_FILE) as fh:
-                scene = json.loads(fh.read())
-        except (ValueError, OSError, zipfile.BadZipFile) as exc:
+            scene = json.loads(data)
+        except ValueError as exc:
             raise SegmentDataError("unreadable_scene", f"{layout.SCENE_FILE}: {exc}") from None
         if not _is_scene(scene):
             raise SegmentDataError(
@@ -249,6 +292,8 @@ def open_segment(ref: SegmentRef) -> Iterator[SegmentFiles]:
     try:
         archive = zipfile.ZipFile(ref.container)
     except (zipfile.BadZipFile, OSError) as exc:
-        raise SegmentDataError("unreadable_archive", f"{ref.container}: {exc}") from None
+        raise SegmentDataError(
+            "unreadable_archive", f"{ref.container}: {exc}", read_error=True
+        ) from None
     with archive:
         yield SegmentFiles(ref, archive)

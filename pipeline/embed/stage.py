@@ -39,6 +39,7 @@ from concept_sets import registry as concept_registry
 from concept_sets.layout import KIND as CONCEPTS_KIND
 from pipeline.clip.models import ClipModel, load_clip
 from pipeline.clip.source import resolve_clip
+from pipeline.core.disk import preallocate
 from pipeline.core.distribute import (
     LOCAL,
     Distributor,
@@ -101,7 +102,11 @@ class EmbedResult:
 
 
 def _open_arrays(staging: Path, split: str, rows: int, dim: int, sigmas: Sequence[float]):
-    """The split's output arrays as writable memory maps, created on the first visit."""
+    """The split's output arrays as writable memory maps, created on the first visit.
+
+    Every block is reserved here (a full disk is an OSError now), before the workers of
+    work.embed_chunk write through their own maps of these files.
+    """
     arrays = {}
     for sigma in (None, *sigmas):
         path = staging / image_file(split, sigma)
@@ -114,11 +119,10 @@ def _open_arrays(staging: Path, split: str, rows: int, dim: int, sigmas: Sequenc
             existing = np.load(path, mmap_mode="r+")
             if existing.shape != (rows, dim) or existing.dtype != DTYPE:
                 existing = None
-        arrays[sigma] = (
-            existing
-            if existing is not None
-            else np.lib.format.open_memmap(path, mode="w+", dtype=DTYPE, shape=(rows, dim))
-        )
+        if existing is None:
+            existing = np.lib.format.open_memmap(path, mode="w+", dtype=DTYPE, shape=(rows, dim))
+        preallocate(path)
+        arrays[sigma] = existing
     return arrays
 
 

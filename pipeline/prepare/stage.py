@@ -33,6 +33,7 @@ from pipeline.core.workspace import (
 )
 from pipeline.prepare import format as fmt
 from pipeline.prepare.card import config_dict, render_card, signal_stats
+from pipeline.prepare.rejections import all_rejected_message
 from pipeline.prepare.segment import PrepareConfig, process_segment
 from pipeline.prepare.shards import assign_splits, write_split
 from pipeline.prepare.sources import ResolvedSource, SourceSpec, resolve_source
@@ -43,6 +44,10 @@ PARTS_DIR = "parts"
 LISTING_REJECTS = "_listing_rejects.json"
 PART_INFO = "part.json"
 UNEXPECTED = "unexpected_error"
+READ_ERROR_NOTE = (
+    "%d segment(s) rejected because their bytes could not be read (bad CRC, truncated member, "
+    "I/O error; first: %s): the source copy is damaged, a fresh download gets a new dataset id"
+)
 TASK_FAILED = "task_failed"  # the engine lost the segment's worker on every try
 
 
@@ -56,6 +61,7 @@ class PrepareResult:
     cache_hit: bool
     frames: dict[str, int] = field(default_factory=dict)
     rejected: dict[str, int] = field(default_factory=dict)
+    read_errors: list[str] = field(default_factory=list)
 
 
 def _segment_key(ref: SegmentRef) -> str:
@@ -191,11 +197,7 @@ def _finalize(
     summaries, listing = _load_summaries(parts_dirs)
     kept = [s for s in summaries if not s["reason"]]
     if not kept:
-        reasons = sorted({s["reason"] for s in summaries} | {r["reason"] for r in listing})
-        raise InputDataError(
-            f"every segment was rejected ({', '.join(reasons) or 'none found'}); "
-            "see the log, or loosen the filters (--min-steps, --max-*-share)"
-        )
+        raise InputDataError(all_rejected_message(summaries + listing, config, description))
     split_key = "route_id" if config.split_by == "route" else "segment_id"
     assignment = assign_splits(
         [s[split_key] for s in kept], config.split_fractions, config.split_seed
@@ -215,7 +217,11 @@ def _finalize(
             "bytes": sum(sh["bytes"] for sh in shards),
             "shards": [sh["path"] for sh in shards],
         }
-    rejected = _write_segment_tables(staging, kept, [s for s in summaries if s["reason"]] + listing)
+    rejects = [s for s in summaries if s["reason"]] + listing
+    rejected = _write_segment_tables(staging, kept, rejects)
+    read_errors = sorted(r["segment_id"] for r in rejects if r.get("read_error"))
+    if read_errors:
+        log.warning(READ_ERROR_NOTE, len(read_errors), ", ".join(read_errors[:3]))
     present = [s for s in fmt.SPLITS if splits[s]["frames"]]
     signal_tables = {s: fmt.read_split(staging, s, list(fmt.SIGNALS)) for s in present}
     write_json_atomic(staging / fmt.STATS, signal_stats(signal_tables))
@@ -228,6 +234,7 @@ def _finalize(
         "segments": len(kept),
         "splits": splits,
         "rejections": rejected,
+        "read_errors": read_errors,
         "source": description,
         "parameters": config_dict(config),
     }
@@ -275,6 +282,7 @@ def _result(ws: Workspace, kind: str, artefact: str, cache_hit: bool) -> Prepare
         info = json.loads((path / fmt.INFO).read_text())
         result.frames = {s: v["frames"] for s, v in info["splits"].items()}
         result.rejected = info["rejections"]
+        result.read_errors = info.get("read_errors", [])
     return result
 
 

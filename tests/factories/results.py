@@ -120,14 +120,16 @@ def concept_rows() -> list[dict]:
 
 def write_sample(ws: Workspace, *, untrained: bool = True) -> None:
     """Two evaluated runs (DCG and DRIVE with all four losses) with metrics and top concepts."""
-    res.replace_rows(ws, "metrics", metric_rows(DCG) + metric_rows(DRIVE, scale=0.9))
-    res.replace_rows(ws, "concept_topk", topk_rows(DCG) + topk_rows(DRIVE))
-    res.replace_rows(ws, "concepts", concept_rows())
-    res.replace_rows(
+    runs = [
+        run_row(DCG, "dcg", untrained=untrained),
+        run_row(DRIVE, "drive", losses="ci,si,co,so", untrained=untrained),
+    ]
+    res.publish(
         ws,
-        "runs",
-        [
-            run_row(DCG, "dcg", untrained=untrained),
-            run_row(DRIVE, "drive", losses="ci,si,co,so", untrained=untrained),
-        ],
+        {
+            "metrics": metric_rows(DCG) + metric_rows(DRIVE, scale=0.9),
+            "concept_topk": topk_rows(DCG) + topk_rows(DRIVE),
+            "concepts": concept_rows(),
+            "runs": runs,
+        },
     )

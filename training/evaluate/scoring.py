@@ -21,7 +21,6 @@ from training.dcg.train import TrainedModel, load_data, load_trained, read_saved
 from training.drive.tuned_clip import tuned_clip
 from training.drive.views import load_view_clip
 from training.evaluate.grid import P2_RETRAIN, P3_MODEL, Condition, EvalGrid
-from training.evaluate.metrics import check_k
 from training.evaluate.p2_retrain import retrain
 from training.evaluate.p3 import draw_seed, noisy_images, noisy_text
 from training.evaluate.perturbations import (
@@ -125,12 +124,12 @@ class Evaluator:
         batch_size: int,
         engine: Distributor | None = None,
     ):
-        self.ws, self.run, self.split, self.grid, self.batch_size = ws, run, split, grid, batch_size
         self.engine = engine or LocalDistributor(1)  # runs the P2 retrains
         self.model = run.trained.model
+        grid = grid.for_run(self.model.spec.concepts)
+        self.ws, self.run, self.split, self.grid, self.batch_size = ws, run, split, grid, batch_size
         self.inputs = run.trained.inputs
         self.max_steps = self.model.spec.max_steps
-        check_k(grid.ks, self.model.spec.concepts)
         self.p2_sets = perturbed_sets(ws, self.inputs.concepts, grid.p2) if grid.p2 else {}
         self.p2_text = {
             rate: text_embeddings(ws, readers.text_cache_for(ws, self.inputs.embeddings, set_id))
