@@ -18,8 +18,8 @@ part-way leaves the previous generation current and whole. Each file
 carries its schema version in the Parquet metadata; a file of another schema, or the flat
 layout of schemas 1-2 (tables directly in results/), is refused rather than silently mixed.
 `connect` opens an in-memory DuckDB whose views (`runs`, `metrics`, `predictions`,
-`concept_topk`, `concepts`, `clip_check`, `study_summary`, `metric_summary`) read the current generation, with
-file access outside it disabled and the configuration locked.
+`concept_topk`, `concepts`, `clip_check`, `study_summary`, `metric_summary`) read the current
+generation, with file access outside it disabled and the configuration locked.
 """
 
 from __future__ import annotations
