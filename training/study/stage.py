@@ -168,8 +168,7 @@ def run_study(ws: Workspace, config: StudyConfig, *, grid: EvalGrid | None = Non
     failed = [f"seed {o.seed}: run {o.failed_run}: {o.error}" for o in outcomes if o.error]
     result = StudyResult(study_id, outcomes, [{"study_id": study_id, **r} for r in rows], flags)
     result.failed = failed
-    with res.results_lock(ws):
-        res.replace_rows(ws, "study_summary", result.rows)
+    res.replace_rows(ws, "study_summary", result.rows)  # publish holds the results lock
     if result.complete:
         result.cache_hit = ws.exists(KIND, study_id)
         _publish(ws, study_id, inputs, params, result)
