@@ -214,7 +214,7 @@ def test_study_command_prints_table1_and_query_sees_it(tmp_path):
     assert "made: study" in out.output and "| dcg | clean |" in out.output
     assert "baseline: persistence" in out.output and "DRIVE - DCG" in out.output
     sql = "select count(*) from study_summary where kind = 'paired' and perturbation = 'p2'"
-    got = runner.invoke(app, ["--workspace", str(tmp_path / "ws"), "query", "-f", "csv", sql])
+    got = runner.invoke(app, ["--workspace", str(tmp_path / "ws"), "query", "--format", "csv", sql])
     assert got.exit_code == 0 and int(got.output.strip().splitlines()[-1]) > 0, got.output
 
 
