@@ -185,6 +185,7 @@ def fit(
 ) -> FitOutcome:
     """Train for optim.epochs, resuming from run_dir's last.pt; keep the best by val loss.
 
+    With optim.patience, stop once that many epochs passed without a better val loss.
     meta goes into every checkpoint (run id, stage, config, inputs). epoch_metrics(model, row)
     adds a stage's own entries to each epoch's row after validation.
     """
@@ -229,4 +230,7 @@ def fit(
             _save_last(run_dir, model, optimizer, outcome, meta)
             write_epochs(run_dir, [row])
             bar.update(0, completed=epoch, rate=f"val loss {row['val_loss']:.4f}")
+            if optim.patience is not None and epoch - outcome.best_epoch >= optim.patience:
+                log.info("early stop after epoch %d (best %d)", epoch, outcome.best_epoch)
+                break
     return outcome

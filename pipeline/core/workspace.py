@@ -46,6 +46,7 @@ KIND_DIRS = {
     "run": "runs",
     "clip": "clip",
     "noisy_clip": "noisy-clip",
+    "study": "studies",
 }
 RECORDED_PACKAGES = (
     "pipeline",

@@ -105,3 +105,22 @@ CLIP_CHECK_SCHEMA = pa.schema(
         pa.field("checked_at", pa.timestamp("ms", tz="UTC")),
     ]
 )
+
+# `pipeline study`: one figure per row (kind: cell, paired, instability_reduction, mae_ratio,
+# baseline), mean over seeds and its 95 % interval.
+STUDY_SUMMARY_SCHEMA = pa.schema(
+    [
+        pa.field("study_id", pa.string(), nullable=False),
+        pa.field("kind", pa.string(), nullable=False),
+        pa.field("model", pa.string(), nullable=False),
+        pa.field("perturbation", pa.string(), nullable=False),
+        pa.field("level", pa.float64(), nullable=False),
+        pa.field("head", pa.string(), nullable=False),
+        pa.field("metric", pa.string(), nullable=False),
+        pa.field("k", pa.int32()),
+        pa.field("n", pa.int64(), nullable=False),
+        pa.field("mean", pa.float64()),
+        pa.field("low", pa.float64()),
+        pa.field("high", pa.float64()),
+    ]
+)

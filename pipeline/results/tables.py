@@ -7,6 +7,7 @@
                                /concept_topk.parquet  one row per frame, condition and rank
                                /concepts.parquet      statements by concept-set id (key: set_id)
                                /clip_check.parquet    `pipeline clip check` AUROCs by attribute
+                               /study_summary.parquet `pipeline study` (key: study_id)
 
 A write (`publish`) builds a whole new generation in a staging folder: the tables it updates
 (rows whose key matches the new rows are replaced, the rest kept) and hard links to the ones it
@@ -17,9 +18,9 @@ part-way leaves the previous generation current and whole. Each file
 carries its schema version in the Parquet metadata; a file of another schema, or the flat
 layout of older schemas (tables directly in results/), is refused rather than silently mixed.
 `connect` opens an in-memory DuckDB whose views (`runs`, `metrics`, `predictions`,
-`concept_topk`, `concepts`, `clip_check`, `metric_summary`) read the current generation and
-`curves` every run's per-epoch metrics, with file access outside the generation disabled and
-the configuration locked.
+`concept_topk`, `concepts`, `clip_check`, `study_summary`, `metric_summary`) read the current
+generation and `curves` every run's per-epoch metrics, with file access outside the generation
+disabled and the configuration locked.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from pipeline.results.schema import (
     METRICS_SCHEMA,
     PREDICTIONS_SCHEMA,
     RUNS_SCHEMA,
+    STUDY_SUMMARY_SCHEMA,
 )
 
 log = logging.getLogger(__name__)
@@ -116,6 +118,7 @@ TABLES = {
             ("clip", "concepts", "dataset", "split"),
             "pipeline clip check",
         ),
+        TableSpec("study_summary", STUDY_SUMMARY_SCHEMA, ("study_id",), "pipeline study"),
     )
 }
 # Mean, spread and range over P3's draws (one draw elsewhere): what the report reads.
