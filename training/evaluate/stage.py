@@ -3,7 +3,7 @@
 For each condition (clean; P1 image noise at the cached sigmas; P2 the perturbed concept sets'
 text embeddings swapped in; P3 parameter noise, `p3_draws` seeded draws per sigma; PGD in
 embedding space at the run's training eps) the model predicts every frame of the split, and
-the evaluation records per task MAE, bias (absolute mean error), mean_error, RMSE with their
+the evaluation records per task MAE, abs_mean_error, mean_error (signed), RMSE with their
 frame counts, the top-k overlap V_k between the clean and the perturbed concept vectors of the
 same frame, and for a run with a parent (DRIVE's teacher) the overlap between the teacher's and
 the run's concept vectors on the same input (the teacher keeps its own clean parameters under
