@@ -96,6 +96,17 @@ def check_known(settings: dict[str, Any], known: tuple[str, ...], stage: str) ->
         raise UsageError(f"unknown {stage} settings: {', '.join(unknown)}")
 
 
+def preset_overrides(
+    presets: dict[str, Any], preset: str, overrides: dict[str, Any], stage: str
+) -> tuple[Any, dict[str, Any]]:
+    """The named preset and the overrides actually given (None leaves the preset's value)."""
+    if preset not in presets:
+        raise UsageError(f"--preset must be one of {', '.join(presets)}, not {preset!r}")
+    base = presets[preset]
+    check_known(overrides, settings_of(type(base)), stage)
+    return base, {k: v for k, v in overrides.items() if v is not None}
+
+
 def replace_settings(config: Any, settings: dict[str, Any], stage: str) -> Any:
     """config with some flat settings replaced (optimiser ones included); not validated."""
     check_known(settings, settings_of(type(config)), stage)

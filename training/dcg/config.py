@@ -8,8 +8,8 @@ from typing import Any
 from pipeline.core.errors import UsageError
 from training.optim import (
     OptimConfig,
-    check_known,
     flat_settings,
+    preset_overrides,
     replace_settings,
     settings_of,
     without_runtime,
@@ -132,13 +132,10 @@ def with_settings(config: DCGConfig, settings: dict[str, Any]) -> DCGConfig:
 
 def preset_config(preset: str = "paper", **overrides: object) -> DCGConfig:
     """A preset with some fields replaced (None leaves the preset's value; d_model 0: none)."""
-    if preset not in PRESETS:
-        raise UsageError(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
-    check_known(overrides, SETTINGS, "DCG")
-    chosen = {k: v for k, v in overrides.items() if v is not None}
+    base, chosen = preset_overrides(PRESETS, preset, overrides, "DCG")
     if chosen.get("d_model") == 0:
         chosen["d_model"] = None  # 0 asks for no input projection
-    return with_settings(PRESETS[preset], chosen).validate()
+    return with_settings(base, chosen).validate()
 
 
 def config_from_dict(data: dict) -> DCGConfig:

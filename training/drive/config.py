@@ -12,8 +12,8 @@ from typing import Any
 from pipeline.core.errors import UsageError
 from training.optim import (
     OptimConfig,
-    check_known,
     flat_settings,
+    preset_overrides,
     replace_settings,
     settings_of,
     without_runtime,
@@ -223,11 +223,8 @@ def with_settings(config: DriveConfig, settings: dict[str, Any]) -> DriveConfig:
 
 def drive_config(preset: str = "paper", **overrides: object) -> DriveConfig:
     """A preset with some fields replaced (None leaves the preset's value)."""
-    if preset not in PRESETS:
-        raise UsageError(f"--preset must be one of {', '.join(PRESETS)}, not {preset!r}")
-    check_known(overrides, SETTINGS, "DRIVE")
-    chosen = {k: v for k, v in overrides.items() if v is not None}
-    return with_settings(PRESETS[preset], chosen).validate()
+    base, chosen = preset_overrides(PRESETS, preset, overrides, "DRIVE")
+    return with_settings(base, chosen).validate()
 
 
 def drive_config_from_dict(data: dict) -> DriveConfig:
