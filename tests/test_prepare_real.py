@@ -17,7 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from pipeline.comma2k19 import layout
-from pipeline.comma2k19.segment import discover_dir, discover_zip
+from pipeline.comma2k19.segment import discover_dir, discover_zip, zip_chunk
 from pipeline.core.errors import InputDataError
 from pipeline.core.workspace import Workspace
 from pipeline.prepare import format as fmt
@@ -198,3 +198,13 @@ def test_a_tree_with_underscore_route_folders_gives_the_zip_ids(example, tmp_pat
     ws = Workspace(tmp_path / "ws")
     result = prepare(ws, source=SourceSpec(kind="dir", path=msft / "Chunk_7"), config=ALL_TRAIN)
     assert {(r["segment_id"], r["route_id"]) for r in _rows(result)} == {zipped[0][:2]}
+
+
+def test_chunk_names_take_only_ascii_digits():
+    """`\\d` would match "٣" (Arabic-Indic three), which int() reads as 3: no chunk name."""
+    assert layout.CHUNK_DIR_RE.match("Chunk_7") and zip_chunk(Path("Chunk_7.zip")) == 7
+    assert layout.CHUNK_FILE_RE.match("raw_data/Chunk_7.zip")
+    assert not layout.CHUNK_DIR_RE.match("Chunk_\u0663")
+    assert not layout.CHUNK_ZIP_NAME_RE.match("Chunk_\u0663.zip")
+    assert not layout.CHUNK_FILE_RE.match("raw_data/Chunk_\u0663.zip")
+    assert zip_chunk(Path("Chunk_\u0663.zip")) == 0

@@ -9,14 +9,15 @@ import re
 
 HUB_REPO_ID = "commaai/comma2k19"
 HUB_REPO_TYPE = "dataset"
-CHUNK_FILE_RE = re.compile(r"^(?:raw_data/)?Chunk_(\d+)\.zip$")
-CHUNK_DIR_RE = re.compile(r"^Chunk_(\d+)$")
+CHUNK_FILE_RE = re.compile(r"^(?:raw_data/)?Chunk_(\d+)\.zip$", re.ASCII)
+# re.ASCII: \d would also match other scripts' digits (int() reads "Chunk_٣" as 3).
+CHUNK_DIR_RE = re.compile(r"^Chunk_(\d+)$", re.ASCII)
 # A segment folder is named by its number in ASCII digits (str.isdigit also accepts "²").
 SEGMENT_NAME_RE = re.compile(r"[0-9]+")
-CHUNK_ZIP_NAME_RE = re.compile(r"^Chunk_(\d+)\.zip$", re.IGNORECASE)
+CHUNK_ZIP_NAME_RE = re.compile(r"^Chunk_(\d+)\.zip$", re.IGNORECASE | re.ASCII)
 ROUTE_SEPARATOR = "|"
 # A route folder as comma's NTFS/exFAT unzip helper names it: `|` replaced by `_`.
-MSFT_ROUTE_RE = re.compile(r"^([0-9a-f]{16})_(\d{4}-\d\d-\d\d--\d\d-\d\d-\d\d)$")
+MSFT_ROUTE_RE = re.compile(r"^([0-9a-f]{16})_(\d{4}-\d\d-\d\d--\d\d-\d\d-\d\d)$", re.ASCII)
 
 VIDEO = "video.hevc"
 FRAME_TIMES = "global_pose/frame_times"
