@@ -59,6 +59,16 @@ LAYERS: dict[str, tuple[str, ...]] = {
     "training.evaluate": ("pipeline.core", *CONTRACTS, "concept_sets", "training"),
     # A study chains train and evaluate over seeds.
     "training.study": ("pipeline.core", *CONTRACTS, "concept_sets", "training"),
+    # ... and over route splits: its splits module alone re-splits the dataset and gathers the
+    # re-split's image cache (two stage entry points, no other stage code).
+    "training.study.splits": (
+        "pipeline.core",
+        *CONTRACTS,
+        "concept_sets",
+        "training",
+        "pipeline.prepare.resplit",
+        "pipeline.embed.gather",
+    ),
     # The orchestrators of `pipeline train`: the stages they chain.
     "training.settings": ("pipeline.core", "training"),
     "training.stages": ("pipeline.core", "training"),

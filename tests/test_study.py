@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.core.errors import InputDataError, UsageError
+from pipeline.prepare import format as fmt
 from pipeline.results import query
 from tests.factories.evaluation import eval_toy, noisy_cache
 from tests.factories.toy import toy_workspace
@@ -21,10 +22,13 @@ from training.data import SplitData
 from training.dcg.config import preset_config
 from training.dcg.train import train_dcg
 from training.evaluate.grid import EvalGrid
+from training.inputs import resolve_inputs
 from training.study import seeds as seed_module
 from training.study.baselines import baseline_metrics, persistence_values
 from training.study.config import StudyConfig
-from training.study.stage import run_study
+from training.study.report import build_study_report
+from training.study.splits import study_split
+from training.study.stage import check_test_routes, run_study
 
 runner = CliRunner()
 SPLITS = {"train": 4, "validation": 2, "test": 3}
@@ -230,3 +234,39 @@ def test_study_command_reports_a_failing_seed_and_exits_10(toy, monkeypatch):
     out = runner.invoke(app, args)
     assert out.exit_code == 10
     assert "is incomplete: seed 0: run " in out.output and "broken on purpose" in out.output
+
+
+def test_two_route_splits_cover_both_and_a_repeat_trains_nothing(toy):
+    ws, image_id, concepts = toy
+    study = run_study(ws, _config(image_id, concepts, 1, split_seeds=2), grid=GRID)
+    assert study.complete and len(study.trained) == 4 and _run_dirs(ws) == 4
+    assert sorted(o.replicate for o in study.seeds) == [(0, 0), (1, 0)]
+    record = ws.manifest("study", study.study_id).extra["splits"]
+    assert set(record) == {"0", "1"} and record["0"]["dataset"] != record["1"]["dataset"]
+    info = json.loads((ws.path("dataset", record["1"]["dataset"]) / "meta/info.json").read_text())
+    assert info["resplit"]["source"] == record["0"]["dataset"]
+    assert info["resplit"]["split_seed"] == record["1"]["dataset_split_seed"] == 1
+    folders = [ws.path("dataset", record[s]["dataset"]) for s in ("0", "1")]
+    tests = [set(fmt.read_split(f, "test", ["route_id"])["route_id"].to_pylist()) for f in folders]
+    assert len(tests[0]) == len(tests[1]) == 3 and tests[0] != tests[1]
+    assert ws.manifest("embeddings", record["1"]["embeddings"]).extra["gathered_from"] == image_id
+    cells = [r for r in study.rows if r["kind"] in ("cell", "paired")]
+    assert cells and all(r["n"] == 2 for r in cells if math.isfinite(r["mean"]))
+    baselines = [r for r in study.rows if r["kind"] == "baseline" and r["metric"] == "mae"]
+    assert baselines and all(r["n"] == 2 and r["low"] <= r["mean"] <= r["high"] for r in baselines)
+    again = run_study(ws, _config(image_id, concepts, 1, split_seeds=2), grid=GRID)
+    assert again.cache_hit and again.trained == [] and _run_dirs(ws) == 4
+    assert again.study_id == study.study_id
+    assert "Over 2 route splits" in build_study_report(ws, study.study_id).table1
+
+
+def test_too_few_test_routes_on_a_resplit_names_its_split_seed(toy):
+    ws, image_id, concepts = toy
+    given = resolve_inputs(ws, embeddings=image_id, concepts=concepts)
+    split = study_split(ws, given, 1)
+    assert split.inputs.dataset != given.dataset and split.dataset_split_seed == 1
+    with pytest.raises(InputDataError) as error:
+        check_test_routes(ws, split.inputs.dataset, 4, split.split_seed)
+    message = str(error.value)
+    assert "(split seed 1) has 3 routes, fewer than --min-test-routes 4" in message
+    assert "\n" not in message

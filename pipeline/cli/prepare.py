@@ -1,4 +1,4 @@
-"""`pipeline prepare` and `pipeline prepare-merge`."""
+"""`pipeline prepare`, `pipeline prepare-merge` and `pipeline prepare-resplit`."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from pipeline.cli.common import (
 )
 from pipeline.core.distribute import DISTRIBUTORS
 from pipeline.prepare.align import GRID_STARTS
+from pipeline.prepare.resplit import resplit
 from pipeline.prepare.segment import SPLIT_UNITS, PrepareConfig
 from pipeline.prepare.sources import SOURCES, SourceSpec
 from pipeline.prepare.stage import PrepareResult, merge_parts, prepare
@@ -219,3 +220,20 @@ def prepare_merge_command(
 ) -> None:
     """Join the parts prepared on several machines into one dataset."""
     _print_result(merge_parts(workspace_of(ctx), parts=parts, name=name))
+
+
+@app.command("prepare-resplit")
+@handles_errors
+def prepare_resplit_command(
+    ctx: typer.Context,
+    dataset: str = typer.Option("latest", help="Dataset id, name or latest to re-split."),
+    split_seed: int = typer.Option(..., help="The new split seed (prepare's --split-seed)."),
+    name: str | None = typer.Option(None, help="Alias for the re-split dataset."),
+) -> None:
+    """Re-split a dataset's rows with another split seed, copying them (no video decoded)."""
+    result = resplit(workspace_of(ctx), dataset=dataset, split_seed=split_seed, name=name)
+    state = "cache hit" if result.cache_hit else "prepared"
+    out_console.print(f"{state}: dataset {result.dataset_id}", highlight=False)
+    frames = ", ".join(f"{k} {v}" for k, v in result.frames.items())
+    origin = f"re-split of {result.source}, split seed {result.split_seed}"
+    out_console.print(f"{origin}; frames: {frames}", highlight=False)

@@ -29,7 +29,7 @@ def study_command(
     seeds: int | None = typer.Option(None, help="Training seeds (default: the preset's)."),
     preset: str = typer.Option("demo", help=f"{' | '.join(PRESETS)}."),
     ablation: bool = typer.Option(False, help="Also Table 2's DRIVE loss subsets per seed."),
-    split_seeds: int = typer.Option(1, help="Route splits (only 1 is supported so far)."),
+    split_seeds: int = typer.Option(1, help="Route splits: the dataset, then re-splits."),
     workers: int = typer.Option(1, help="Seeds trained in parallel processes."),
     min_test_routes: int = typer.Option(
         DEFAULT_MIN_TEST_ROUTES, help="Refuse a test split with fewer routes."

@@ -86,16 +86,7 @@ def load_shard(path: Path, span: tuple[int, int] | None = None) -> pa.Table:
         fmt.check_shard(path, pq.ParquetFile(path))
         if span is None:
             return pq.read_table(path, columns=list(SHARD_COLUMNS))
-        file = pq.ParquetFile(path)
-        groups, first, row = [], None, 0
-        for group in range(file.num_row_groups):
-            size = file.metadata.row_group(group).num_rows
-            if row < span[1] and row + size > span[0]:
-                groups.append(group)
-                first = row if first is None else first
-            row += size
-        table = file.read_row_groups(groups, columns=list(SHARD_COLUMNS))
-        return table.slice(span[0] - (first or 0), span[1] - span[0])
+        return fmt.read_rows(pq.ParquetFile(path), *span, columns=list(SHARD_COLUMNS))
 
 
 def shard_rows(path: Path) -> int:

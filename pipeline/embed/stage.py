@@ -66,6 +66,7 @@ from pipeline.embed.cache import (
     text_cache_id,
 )
 from pipeline.embed.frames import FrameDataset, load_shard, shard_rows
+from pipeline.embed.gather import gather_image_cache, source_cache
 from pipeline.embed.loader import FrameRing, frame_batches
 from pipeline.embed.text import embed_statements
 from pipeline.prepare import format as fmt
@@ -360,6 +361,7 @@ def embed(
 ) -> EmbedResult:
     """Embed a dataset's frames (clean and noisy) and concept sets; cached pieces are reused.
 
+    A re-split whose source has the image cache gets that cache's rows gathered (gather.py).
     concepts=None embeds every registered concept set. The model is built only when something
     is missing, so a repeat with the same arguments does no model work. distributor `ray`
     embeds the row ranges on one actor per GPU (or per ray_cpus_per_actor CPUs) of a cluster.
@@ -382,6 +384,10 @@ def embed(
         sid: concept_registry.load_statements(ws, sid, min_size=1) for sid in missing_text
     }
     computed = []
+    reusable = source_cache(ws, dataset_id, source, sigmas)
+    if reusable is not None and not ws.exists(KIND, image_id):
+        gather_image_cache(ws, reusable, dataset_id)  # a re-split: its source's rows, no model
+        computed.append(image_id)
     if missing_text or not ws.exists(KIND, image_id):
         model = load_clip(source, device=device, ws=ws)
         log.info("model %s on %s (untrained: %s)", source.name, model.device, source.untrained)

@@ -20,7 +20,7 @@ import pyarrow.parquet as pq
 
 from pipeline.comma2k19 import layout
 from pipeline.core.errors import InputDataError, NotFoundError
-from pipeline.core.workspace import Workspace
+from pipeline.core.workspace import Workspace, reading
 
 SCHEMA_VERSION = 2
 KIND = "dataset"
@@ -31,6 +31,7 @@ STATS = "meta/stats.json"
 SEGMENTS = "meta/segments.parquet"
 REJECTS = "meta/rejects.parquet"
 CARD = "README.md"
+RESPLIT = "resplit"  # info.json key of a re-split: source dataset, split seed, unit and shares
 SPLITS = ("train", "validation", "test")
 SHARD_MAX_BYTES = 500 * 1024 * 1024
 ROW_GROUP_ROWS = 100
@@ -163,3 +164,32 @@ def iter_split(
 def read_split(directory: Path, split: str, columns: list[str]) -> pa.Table:
     """One split's columns as a table (leave out `image` unless you need the pixels)."""
     return pa.Table.from_batches(list(iter_split(directory, split, columns)))
+
+
+def read_rows(
+    parquet: pq.ParquetFile, start: int, stop: int, columns: list[str] | None = None
+) -> pa.Table:
+    """Rows [start, stop) of a shard, reading only the row groups that hold them."""
+    groups, first, row = [], None, 0
+    for group in range(parquet.num_row_groups):
+        size = parquet.metadata.row_group(group).num_rows
+        if row < stop and row + size > start:
+            groups.append(group)
+            first = row if first is None else first
+        row += size
+    table = parquet.read_row_groups(groups, columns=columns)
+    return table.slice(start - (first or 0), stop - start)
+
+
+def read_info(directory: Path) -> dict:
+    """A dataset's meta/info.json (what prepare, a merge or a re-split recorded)."""
+    path = directory / INFO
+    with reading(path):
+        return json.loads(path.read_text())
+
+
+def resplit_source(directory: Path) -> str | None:
+    """The dataset a re-split copied its rows from (None for one made by prepare, or no info)."""
+    if not (directory / INFO).is_file():
+        return None
+    return read_info(directory).get(RESPLIT, {}).get("source")

@@ -1,9 +1,15 @@
-"""A study's summary rows: per cell the mean over seeds with its interval, the paired DRIVE-DCG
-difference with its bootstrap interval, the instability reduction, the MAE ratio, the baselines,
-and the flags a report puts first (a run that does not beat persistence or twice the mean).
+"""A study's summary rows: per cell the mean over replicates with its interval, the paired
+DRIVE-DCG difference with its bootstrap interval, the instability reduction, the MAE ratio, the
+baselines, and the flags a report puts first (a run that does not beat persistence or twice the
+mean).
 
-Rows are long (one figure each) in `pipeline.results.tables.STUDY_SUMMARY_SCHEMA`; P3's draws
-are averaged within a seed before seeds are compared.
+A replicate is one (split seed, training seed) pair: with `--split-seeds N` a study of S seeds
+has N * S of them, each treated as one independent draw (its DRIVE paired with the DCG it was
+fine-tuned from), so the intervals cover both the training and the split variation without
+separating them. The baselines train nothing: they have one value per split, and their
+intervals are over split seeds (n = N; a single split's value has no interval). Rows are long
+(one figure each) in `pipeline.results.tables.STUDY_SUMMARY_SCHEMA`; P3's draws are averaged
+within a replicate before replicates are compared.
 """
 
 from __future__ import annotations
@@ -17,9 +23,10 @@ import pyarrow.compute as pc
 from pipeline.results import tables as res
 from training.study import stats
 from training.study.baselines import MEAN, PERSISTENCE
-from training.study.seeds import DCG, DRIVE, SeedOutcome
+from training.study.seeds import DCG, DRIVE, SeedOutcome, replicate_name
 
 Cell = tuple[str, float, str, str, int | None]  # perturbation, level, task, metric, k
+Replicate = tuple[int, int]  # split seed, training seed
 CELL = "cell"
 BASELINE = "baseline"
 PAIRED = "paired"
@@ -30,8 +37,8 @@ REGRESSION_TASKS = ("angle", "distance")
 
 
 def seed_values(metrics: pa.Table, outcomes: Iterable[SeedOutcome]) -> dict[str, dict]:
-    """{model: {seed: {cell: value}}} from the metrics rows of the study's test evaluations."""
-    by_run = {run: (label, o.seed) for o in outcomes for label, run in o.runs.items()}
+    """{model: {replicate: {cell: value}}} from the metrics rows of the study's test runs."""
+    by_run = {run: (label, o.replicate) for o in outcomes for label, run in o.runs.items()}
     mine = metrics.filter(
         pc.and_(
             pc.is_in(metrics["run_id"], pa.array(list(by_run), pa.string())),
@@ -65,11 +72,11 @@ def _row(kind: str, model: str, cell: Cell, interval: stats.Interval) -> dict:
     }
 
 
-def _paired_rows(values: dict, seeds: list[int]) -> list[dict]:
+def _paired_rows(values: dict, replicates: list[Replicate]) -> list[dict]:
     """DRIVE - DCG per cell (bootstrap), 1 - V_k reduction and MAE ratio (t intervals)."""
     rows = []
     dcg, drive = values.get(DCG, {}), values.get(DRIVE, {})
-    paired = [s for s in seeds if s in dcg and s in drive]
+    paired = [s for s in replicates if s in dcg and s in drive]
     cells = sorted({c for s in paired for c in dcg[s]} & {c for s in paired for c in drive[s]})
     for cell in cells:
         a = [drive[s].get(cell, float("nan")) for s in paired]
@@ -86,40 +93,54 @@ def _paired_rows(values: dict, seeds: list[int]) -> list[dict]:
     return rows
 
 
-def summary_rows(values: dict, baselines: dict, seeds: list[int]) -> list[dict]:
-    """Every summary row of a study (without its id): cells, paired rows, then baselines."""
+def _baseline_rows(baselines: dict[int, dict]) -> list[dict]:
+    """Each baseline's figures: the mean over split seeds with its t interval (n = splits)."""
     rows = []
-    for model, per_seed in sorted(values.items()):
-        cells = sorted({c for v in per_seed.values() for c in v}, key=str)
-        for cell in cells:
-            sample = [per_seed[s].get(cell, float("nan")) for s in seeds if s in per_seed]
-            rows.append(_row(CELL, model, cell, stats.mean_interval(sample)))
-    rows += _paired_rows(values, seeds)
-    for name, tasks in baselines.items():
-        for task, metrics in tasks.items():
+    first = baselines[min(baselines)]
+    for name, tasks in first.items():
+        for task in tasks:
             for metric in res.REGRESSION_METRICS:
-                value = metrics[metric]
-                interval = stats.Interval(value, value, value, 1)
+                sample = [per_split[name][task][metric] for per_split in baselines.values()]
+                interval = stats.mean_interval(sample)
                 rows.append(_row(BASELINE, name, (res.CLEAN, 0.0, task, metric, None), interval))
     return rows
 
 
-def flags(values: dict, baselines: dict, telemetry: dict[str, bool]) -> list[str]:
-    """Warnings about runs that learnt too little: each seed's clean MAE against the baselines.
+def summary_rows(
+    values: dict, baselines: dict[int, dict], replicates: list[Replicate]
+) -> list[dict]:
+    """Every summary row of a study (without its id): cells, paired rows, then baselines.
+
+    baselines: per split seed, {baseline: {task: metrics}} on that split's test frames.
+    """
+    rows = []
+    for model, per_seed in sorted(values.items()):
+        cells = sorted({c for v in per_seed.values() for c in v}, key=str)
+        for cell in cells:
+            sample = [per_seed[s].get(cell, float("nan")) for s in replicates if s in per_seed]
+            rows.append(_row(CELL, model, cell, stats.mean_interval(sample)))
+    rows += _paired_rows(values, replicates)
+    return rows + _baseline_rows(baselines)
+
+
+def flags(values: dict, baselines: dict[int, dict], telemetry: dict[str, bool]) -> list[str]:
+    """Warnings about runs that learnt too little: each replicate's clean MAE against the
+    baselines of its own split.
 
     telemetry: per model, whether its runs get the previous step's telemetry (then they must
     beat persistence, which copies that very value).
     """
     found = []
     for model, per_seed in sorted(values.items()):
-        for seed, cells in sorted(per_seed.items()):
+        for replicate, cells in sorted(per_seed.items()):
+            split = baselines[replicate[0]]
             for task in REGRESSION_TASKS:
                 mae = cells.get((res.CLEAN, 0.0, task, "mae", None))
-                if mae is None or task not in baselines[MEAN]:
+                if mae is None or task not in split[MEAN]:
                     continue
-                mean = baselines[MEAN][task]["mae"]
-                persist = baselines[PERSISTENCE][task]["mae"]
-                where = f"{model} seed {seed}: clean {task} MAE {mae:.3f}"
+                mean = split[MEAN][task]["mae"]
+                persist = split[PERSISTENCE][task]["mae"]
+                where = f"{model} {replicate_name(replicate)}: clean {task} MAE {mae:.3f}"
                 if not mae * 2 <= mean:
                     found.append(f"{where} does not beat the mean baseline ({mean:.3f}) by 2x")
                 if telemetry.get(model, False) and not mae < persist:

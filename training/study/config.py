@@ -46,7 +46,8 @@ PRESETS = {
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """One study: inputs, seeds 0..seeds-1, preset, ablation, the P1 sweep and overrides."""
+    """One study: inputs, seeds 0..seeds-1 on each of split_seeds route splits (0 the dataset
+    as given, 1.. its re-splits), preset, ablation, the P1 sweep and overrides."""
 
     dataset: str | None = None
     embeddings: str | None = None
@@ -79,11 +80,6 @@ class StudyConfig:
         for sigma in self.sweep:
             if not (math.isfinite(sigma) and 0 <= sigma <= 1):
                 raise UsageError(f"--sweep sigma {sigma:g}: must be finite and in [0, 1]")
-        if self.split_seeds > 1:
-            raise UsageError(
-                f"--split-seeds {self.split_seeds}: only one route split is supported so far "
-                "(re-splitting the prepared rows is not built yet); use --split-seeds 1"
-            )
         sweep = tuple(sorted({round(float(s), 6) for s in self.sweep}))
         return replace(self, seeds=seeds, sweep=sweep)
 

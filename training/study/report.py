@@ -92,15 +92,27 @@ def plot_curves(rows: list[dict], path: Path) -> bool:
     return drawn
 
 
+def replicates_note(splits: int) -> str:
+    """What a seed means in a study over several route splits."""
+    return (
+        f"Over {splits} route splits (split seed 0 the dataset, the others re-splits of its "
+        "rows): every (split seed, seed) pair is one replicate of the intervals below, its DRIVE "
+        "paired with the DCG it was fine-tuned from; the baselines' intervals are over the splits."
+    )
+
+
 def build_study_report(ws: Workspace, study: str) -> StudyReport:
     """Write the report of a published study (id, prefix or name) and return its Markdown."""
     study_id = ws.resolve(KIND, study)
     folder = ws.path(KIND, study_id)
     rows = pq.read_table(folder / SUMMARY_FILE).to_pylist()
-    flags = ws.manifest(KIND, study_id).extra.get("flags", [])
+    extra = ws.manifest(KIND, study_id).extra
+    flags = extra.get("flags", [])
     out = res.results_dir(ws) / "report" / f"study-{study_id}"
     out.mkdir(parents=True, exist_ok=True)
     head = [f"# Study {study_id}", ""]
+    if len(extra.get("splits", {})) > 1:
+        head += [replicates_note(len(extra["splits"])), ""]
     if flags:
         head += ["**Flags** (runs that learnt too little):", "", *(f"- {f}" for f in flags), ""]
     first = (

@@ -1,4 +1,4 @@
-"""One seed of a study: its DCG run, the DRIVE run(s) from it, each evaluated on the grid.
+"""One seed of a study on one route split: its DCG run, the DRIVE run(s) from it, evaluated.
 
 Every run is an ordinary `pipeline train` run, cached by its id, so a seed that was trained
 before (an interrupted or extended study) is a cache hit; a run already evaluated on the
@@ -35,13 +35,30 @@ DCG, DRIVE = "dcg", "drive"
 
 @dataclass
 class SeedOutcome:
-    """A seed's run ids by model label, which of them were trained now, and any failure."""
+    """A (split seed, seed) replicate's run ids by model label, those trained now, any failure."""
 
     seed: int
     runs: dict[str, str] = field(default_factory=dict)
     trained: list[str] = field(default_factory=list)
     error: str | None = None
     failed_run: str | None = None
+    split_seed: int = 0
+
+    @property
+    def replicate(self) -> tuple[int, int]:
+        """(split seed, seed): one replicate of the study's aggregates."""
+        return self.split_seed, self.seed
+
+    @property
+    def name(self) -> str:
+        """How messages name it: 'seed 1', or 'split seed 2, seed 1' on a re-split."""
+        return replicate_name(self.replicate)
+
+
+def replicate_name(replicate: tuple[int, int]) -> str:
+    """'seed S' on the given split (split seed 0), 'split seed K, seed S' on re-split K."""
+    split, seed = replicate
+    return f"seed {seed}" if split == 0 else f"split seed {split}, seed {seed}"
 
 
 def ablation_label(losses: str) -> str:
@@ -67,13 +84,20 @@ def _evaluate(ws: Workspace, run_id: str, grid: EvalGrid) -> None:
         evaluate_run(ws, run_id, split=TEST_SPLIT, grid=grid)
 
 
-def run_seed(root: str, config: StudyConfig, inputs: TrainInputs, grid: EvalGrid, seed: int):
-    """Train (or find) and evaluate one seed's runs; a failure is returned, not raised.
+def run_seed(
+    root: str,
+    config: StudyConfig,
+    inputs: TrainInputs,
+    grid: EvalGrid,
+    seed: int,
+    split_seed: int = 0,
+):
+    """Train (or find) and evaluate one seed's runs on a split's inputs; a failure is returned.
 
     Top-level and picklable, so `--workers` can run seeds in spawned processes.
     """
     ws = Workspace(Path(root))
-    outcome = SeedOutcome(seed)
+    outcome = SeedOutcome(seed, split_seed=split_seed)
     preset = PRESETS[config.preset].train_preset
     file = Settings(dcg=config.dcg_settings(seed), drive=config.drive_settings(seed))
     dcg, drive = stage_configs(preset, file, {})
@@ -101,7 +125,7 @@ def run_seed(root: str, config: StudyConfig, inputs: TrainInputs, grid: EvalGrid
                 outcome.trained.append(result.run_id)
             _evaluate(ws, result.run_id, grid)
     except Exception as exc:  # the study reports the failing seed and keeps the others
-        log.warning("seed %d failed in run %s: %s", seed, outcome.failed_run, exc)
+        log.warning("%s failed in run %s: %s", outcome.name, outcome.failed_run, exc)
         outcome.error = str(exc) or type(exc).__name__
         return outcome
     outcome.failed_run = None

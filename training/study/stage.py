@@ -1,9 +1,11 @@
 """`pipeline study`: the DRIVE experiment over seeds, as one library call.
 
-Per seed a DCG run and a DRIVE run from it (with `ablation`, Table 2's loss subsets too), each
-an ordinary cached `pipeline train` run, evaluated on the test split under the full grid plus
-the finer P1 sweep; then the summary over seeds (training/study/aggregate.py) with the two
-baselines scored on the same frames. A complete study is published as `studies/<id>/`
+Per route split (split seed 0 the dataset as given, 1..N-1 its re-splits, training/study/
+splits.py) and per seed a DCG run and a DRIVE run from it (with `ablation`, Table 2's loss
+subsets too), each an ordinary cached `pipeline train` run on that split's dataset and image
+cache, evaluated on its test split under the full grid plus the finer P1 sweep; then the
+summary over the (split seed, seed) replicates (training/study/aggregate.py) with the two
+baselines scored on each split's test frames. A complete study is published as `studies/<id>/`
 (manifest and summary.parquet) and its rows go into the `study_summary` results table; a study
 with a failing seed keeps the other seeds' rows there, names the failing runs and is not
 published, so the next call (which trains only what is missing) completes it.
@@ -39,6 +41,7 @@ from training.study.config import (
     StudyConfig,
 )
 from training.study.seeds import SeedOutcome, run_seed
+from training.study.splits import StudySplit, study_split
 
 log = logging.getLogger(__name__)
 
@@ -69,16 +72,19 @@ class StudyResult:
         return [run for seed in self.seeds for run in seed.trained]
 
 
-def check_test_routes(ws: Workspace, dataset: str, minimum: int) -> int:
-    """The number of routes in the dataset's test split; an InputDataError under `minimum`."""
+def check_test_routes(ws: Workspace, dataset: str, minimum: int, split_seed: int = 0) -> int:
+    """The number of routes in the dataset's test split; an InputDataError under `minimum`
+    naming the study's split seed (0: the dataset as given, k: its k-th re-split)."""
     folder = ws.path(fmt.KIND, dataset)
     if not fmt.split_shards(folder, TEST_SPLIT):
-        raise InputDataError(f"dataset {dataset} has no test split; {LARGER_DATASET}")
+        raise InputDataError(
+            f"dataset {dataset} (split seed {split_seed}) has no test split; {LARGER_DATASET}"
+        )
     routes = len(set(fmt.read_split(folder, TEST_SPLIT, ["route_id"])["route_id"].to_pylist()))
     if routes < minimum:
         raise InputDataError(
-            f"the test split of dataset {dataset} (split seed 0) has {routes} routes, fewer than "
-            f"--min-test-routes {minimum}; {LARGER_DATASET}"
+            f"the test split of dataset {dataset} (split seed {split_seed}) has {routes} routes, "
+            f"fewer than --min-test-routes {minimum}; {LARGER_DATASET}"
         )
     return routes
 
@@ -104,47 +110,75 @@ def _check_sigmas(ws: Workspace, inputs: TrainInputs, grid: EvalGrid) -> None:
         )
 
 
-def _run_seeds(ws: Workspace, config: StudyConfig, inputs: TrainInputs, grid: EvalGrid):
-    """Every seed's outcome, in seed order; in `config.workers` processes when more than one."""
+def _splits(ws: Workspace, config: StudyConfig, inputs: TrainInputs) -> list[StudySplit]:
+    """Every route split of the study, its re-splits made (cached) and their test routes checked."""
+    splits = [study_split(ws, inputs, 0)]
+    for split_seed in range(1, config.split_seeds):
+        splits.append(study_split(ws, inputs, split_seed))
+        check_test_routes(ws, splits[-1].inputs.dataset, config.min_test_routes, split_seed)
+    return splits
+
+
+def _run_seeds(ws: Workspace, config: StudyConfig, splits: list[StudySplit], grid: EvalGrid):
+    """Every (split seed, seed) outcome, in that order; in `config.workers` processes if > 1."""
     outcomes: list[SeedOutcome] = []
-    seeds = list(range(config.seeds))
-    with progress_bar("study seeds", len(seeds)) as bar:
+    jobs = [
+        (str(ws.root), config, split.inputs, grid, seed, split.split_seed)
+        for split in splits
+        for seed in range(config.seeds)
+    ]
+    with progress_bar("study seeds", len(jobs)) as bar:
 
         def done(outcome: SeedOutcome) -> None:
             outcomes.append(outcome)
-            bar.update(0, advance=1, rate=f"seed {outcome.seed}")
+            bar.update(0, advance=1, rate=outcome.name)
 
-        if config.workers > 1 and len(seeds) > 1:
-            jobs = [(str(ws.root), config, inputs, grid, seed) for seed in seeds]
-            run_in_pool(run_seed, jobs, workers=min(config.workers, len(seeds)), on_result=done)
+        if config.workers > 1 and len(jobs) > 1:
+            run_in_pool(run_seed, jobs, workers=min(config.workers, len(jobs)), on_result=done)
         else:
-            for seed in seeds:
-                done(run_seed(str(ws.root), config, inputs, grid, seed))
-    return sorted(outcomes, key=lambda o: o.seed)
+            for job in jobs:
+                done(run_seed(*job))
+    return sorted(outcomes, key=lambda o: o.replicate)
 
 
-def _baselines(ws: Workspace, config: StudyConfig, inputs: TrainInputs) -> tuple[dict, dict]:
-    """The baselines on the test split, and per model whether it reads the telemetry."""
+def _baselines(ws: Workspace, config: StudyConfig, splits: list[StudySplit]) -> tuple[dict, dict]:
+    """The baselines on each split's test frames (by split seed), and whether the models read
+    the telemetry."""
     preset = PRESETS[config.preset].train_preset
     dcg, _ = stage_configs(preset, Settings(dcg=config.dcg_settings(0)), {})
-    train = load_data(ws, inputs, "train", dcg.max_steps)
-    test = load_data(ws, inputs, TEST_SPLIT, dcg.max_steps)
-    telemetry = dcg.telemetry == "previous"
-    return baseline_metrics(train, test, dcg.targets), {"telemetry": telemetry}
+    scores = {}
+    for split in splits:
+        train = load_data(ws, split.inputs, "train", dcg.max_steps)
+        test = load_data(ws, split.inputs, TEST_SPLIT, dcg.max_steps)
+        scores[split.split_seed] = baseline_metrics(train, test, dcg.targets)
+    return scores, {"telemetry": dcg.telemetry == "previous"}
 
 
-def _publish(ws: Workspace, study_id: str, inputs: TrainInputs, params: dict, result) -> None:
+def _publish(
+    ws: Workspace, study_id: str, splits: list[StudySplit], params: dict, result: StudyResult
+) -> None:
     """Write studies/<id>/ (manifest and summary.parquet) for a complete study."""
     table = pa.Table.from_pylist(result.rows, schema=res.STUDY_SUMMARY_SCHEMA)
+    inputs = splits[0].inputs.ids()
     with ws.publishing(
-        KIND, study_id, inputs=inputs.ids(), parameters=params, schema_version=SCHEMA_VERSION
+        KIND, study_id, inputs=inputs, parameters=params, schema_version=SCHEMA_VERSION
     ) as (staging, manifest):
         pq.write_table(table, staging / SUMMARY_FILE)
         manifest.extra = {
-            "seeds": {str(o.seed): o.runs for o in result.seeds},
+            "splits": {str(split.split_seed): _split_record(split, result) for split in splits},
             "flags": result.flags,
             "complete": True,
         }
+
+
+def _split_record(split: StudySplit, result: StudyResult) -> dict:
+    """What the manifest records of one split: its dataset, image cache, seed and runs."""
+    return {
+        "dataset": split.inputs.dataset,
+        "embeddings": split.inputs.embeddings,
+        "dataset_split_seed": split.dataset_split_seed,
+        "seeds": {str(o.seed): o.runs for o in result.seeds if o.split_seed == split.split_seed},
+    }
 
 
 def run_study(ws: Workspace, config: StudyConfig, *, grid: EvalGrid | None = None) -> StudyResult:
@@ -156,22 +190,23 @@ def run_study(ws: Workspace, config: StudyConfig, *, grid: EvalGrid | None = Non
     check_test_routes(ws, inputs.dataset, config.min_test_routes)
     grid = study_grid(config, grid)
     _check_sigmas(ws, inputs, grid)
+    splits = _splits(ws, config, inputs)
     params = {**config.id_params(), "grid": asdict(grid)}
     study_id = artifact_id(KIND, inputs.ids(), params, SCHEMA_VERSION)
-    outcomes = _run_seeds(ws, config, inputs, grid)
+    outcomes = _run_seeds(ws, config, splits, grid)
     values = aggregate.seed_values(res.read_table(ws, "metrics"), outcomes)
-    baselines, facts = _baselines(ws, config, inputs)
-    seeds = [o.seed for o in outcomes if o.error is None]
-    rows = aggregate.summary_rows(values, baselines, seeds)
+    baselines, facts = _baselines(ws, config, splits)
+    replicates = [o.replicate for o in outcomes if o.error is None]
+    rows = aggregate.summary_rows(values, baselines, replicates)
     telemetry = {label: facts["telemetry"] for label in values}
     flags = aggregate.flags(values, baselines, telemetry)
-    failed = [f"seed {o.seed}: run {o.failed_run}: {o.error}" for o in outcomes if o.error]
+    failed = [f"{o.name}: run {o.failed_run}: {o.error}" for o in outcomes if o.error]
     result = StudyResult(study_id, outcomes, [{"study_id": study_id, **r} for r in rows], flags)
     result.failed = failed
     res.replace_rows(ws, "study_summary", result.rows)  # publish holds the results lock
     if result.complete:
         result.cache_hit = ws.exists(KIND, study_id)
-        _publish(ws, study_id, inputs, params, result)
+        _publish(ws, study_id, splits, params, result)
     else:
         log.warning("study %s is incomplete: %d seeds failed", study_id, len(failed))
     return result
