@@ -120,6 +120,7 @@ def test_drive_run_gets_teacher_overlap_and_parameter_noise_moves_its_concepts(e
     assert run["losses"] == "ci,si,co,so" and run["clip_untrained"] is True
     protocol = json.loads(run["protocol"])
     assert protocol["p3_scope"] == "head" and protocol["telemetry"] == "previous"
+    assert protocol["telemetry_path"] == "shared"  # the teacher's, as recorded by DRIVE
     assert protocol["eval_pgd"]["space"] == "embedding" and protocol["concept_scale"] == "cos"
     assert protocol["train_pgd"]["step"] == "l2" and protocol["attack_objective"]
 

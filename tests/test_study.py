@@ -193,6 +193,7 @@ def test_study_report_tables_curves_and_verdicts(toy):
     text = (folder / "table1.md").read_text()
     assert text.index("**Flags**") < text.index("## Table 1")
     assert "| dcg | clean |" in text and "baseline: persistence" in text
+    assert "Telemetry: the previous step's, shared path (the paper's design)." in text
     assert re.search(r"\| drive \| p1 0\.1 \| -?\d+\.\d+ \[-?\d+\.\d+, -?\d+\.\d+\]", text)
     assert re.search(r"- p1 0\.2: DRIVE - DCG angle MAE .* \((excludes|includes) 0\)", text)
     assert (folder / "stability.png").stat().st_size > 1000

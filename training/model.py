@@ -4,6 +4,13 @@ Shapes: B segments, T steps, d CLIP width, k concepts, W encoder width. Signals 
 telemetry in raw units, channels in `SIGNALS` order, NaN where missing (no lead). The model
 normalises them with the training statistics it stores, and feeds step t the values of step
 t - 1 only (step 0: zeros and a flag), so a frame's own target never enters its input token.
+
+Two telemetry paths. Shared (DCG's and the paper preset's): the telemetry features join the
+concept vector under one input LayerNorm, which rescales them per token by the statistics of
+~k concept logits of about 25 each. Separate (`separate_telemetry`, a departure from the
+paper): the LayerNorm covers the concepts only, the already standardised telemetry joins after
+it (then the same projection), and each head predicts a correction to its target's previous
+value (its last layer zeroed, so an untrained model is persistence).
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ class ModelSpec:
     embed_dim: int
     targets: tuple[str, ...] = ("angle", "distance")
     telemetry: bool = True
+    separate_telemetry: bool = False
     attention: str = "causal"
     window: int = 8
     d_model: int | None = None
@@ -62,6 +70,8 @@ class ModelSpec:
                 f"{' + telemetry' if self.telemetry else ''}) is not divisible by "
                 f"--heads {self.heads}; pass --d-model with a multiple of {self.heads}"
             )
+        if self.separate_telemetry and not self.telemetry:
+            raise UsageError("a separate telemetry path needs the telemetry input")
         if self.attention not in ("causal", "bidirectional"):
             raise UsageError(f"attention must be causal or bidirectional, not {self.attention!r}")
         return self
@@ -187,7 +197,8 @@ class TemporalEncoder(nn.Module):
         super().__init__()
         self.spec = spec
         width = spec.width
-        self.input_norm = nn.LayerNorm(spec.in_features)
+        normed = spec.concepts if spec.separate_telemetry else spec.in_features
+        self.input_norm = nn.LayerNorm(normed)
         self.project = nn.Linear(spec.in_features, width) if spec.d_model else nn.Identity()
         self.cls = nn.Parameter(torch.randn(1, 1, width) * INIT_STD)
         self.positions = nn.Parameter(torch.randn(spec.max_steps + 1, width) * INIT_STD)
@@ -203,13 +214,20 @@ class TemporalEncoder(nn.Module):
             raise InputDataError(
                 f"a segment has {steps} steps, more than the model's {self.spec.max_steps}"
             )
-        x = self.project(self.input_norm(x))
+        x = self.project(self.normalised(x))
         x = torch.cat([self.cls.expand(batch, -1, -1), x], dim=1) + self.positions[: steps + 1]
         x = self.drop(x)
         mask = attention_mask(valid, self.spec.window, self.spec.attention)
         for layer in self.layers:
             x = layer(x, mask)
         return x[:, 0], x[:, 1:]
+
+    def normalised(self, x: Tensor) -> Tensor:
+        """The input LayerNorm over the whole token (shared path) or its concepts only."""
+        if not self.spec.separate_telemetry:
+            return self.input_norm(x)
+        k = self.spec.concepts
+        return torch.cat([self.input_norm(x[..., :k]), x[..., k:]], dim=-1)
 
 
 class Head(nn.Sequential):
@@ -250,6 +268,10 @@ class DCGModel(nn.Module):
         self.heads = nn.ModuleDict(
             {name: Head(spec.width, spec.head_hidden, spec.head_dropout) for name in spec.targets}
         )
+        if spec.separate_telemetry:
+            for head in self.heads.values():
+                nn.init.zeros_(head[-1].weight)
+                nn.init.zeros_(head[-1].bias)
         self.register_buffer("signal_mean", torch.zeros(len(SIGNALS)))
         self.register_buffer("signal_std", torch.ones(len(SIGNALS)))
 
@@ -281,9 +303,17 @@ class DCGModel(nn.Module):
         return torch.cat([concepts, prev, flags], dim=-1)
 
     def from_concepts(self, concepts: Tensor, signals: Tensor, valid: Tensor) -> dict[str, Tensor]:
-        """f alone: concept vectors [B, T, k] to normalised predictions {target: [B, T]}."""
-        _, frames = self.f(self.step_inputs(concepts, signals), valid)
-        return {name: head(frames).squeeze(-1) for name, head in self.heads.items()}
+        """f alone: concept vectors [B, T, k] to normalised predictions {target: [B, T]}.
+
+        Separate telemetry path: each head's output is added to its target's previous value.
+        """
+        inputs = self.step_inputs(concepts, signals)
+        _, frames = self.f(inputs, valid)
+        out = {name: head(frames).squeeze(-1) for name, head in self.heads.items()}
+        if self.spec.separate_telemetry:
+            k = self.spec.concepts
+            out = {name: y + inputs[..., k + SIGNALS.index(name)] for name, y in out.items()}
+        return out
 
     def forward(self, image: Tensor, signals: Tensor, valid: Tensor) -> ModelOutput:
         """Image embeddings [B, T, d] to concept vectors and normalised predictions."""

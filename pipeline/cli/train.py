@@ -25,7 +25,15 @@ from pipeline.cli.common import (
     out_console,
     workspace_of,
 )
-from training.dcg.config import ATTENTION, DCG_OPTIM, PRESETS, TASKS, TELEMETRY, DCGConfig
+from training.dcg.config import (
+    ATTENTION,
+    DCG_OPTIM,
+    PRESETS,
+    TASKS,
+    TELEMETRY,
+    TELEMETRY_PATHS,
+    DCGConfig,
+)
 from training.drive.config import (
     CONCEPT_SCALES,
     DIVERGENCES,
@@ -117,6 +125,12 @@ def train_command(
     task: Literal[tuple(TASKS)] = _opt(DCG.task, "What the heads predict.", MODEL_PANEL),
     telemetry: Literal[TELEMETRY] = _opt(
         DCG.telemetry, "previous: the last step's telemetry as input (DCG).", MODEL_PANEL
+    ),
+    telemetry_path: Literal[TELEMETRY_PATHS] = _opt(
+        DCG.telemetry_path,
+        "shared: under the concepts' input LayerNorm (the paper's); separate: its own path, "
+        "heads predict a correction to the previous value (a departure).",
+        MODEL_PANEL,
     ),
     attention: Literal[ATTENTION] = _opt(
         DCG.attention, "auto: causal when telemetry is previous.", MODEL_PANEL

@@ -17,6 +17,9 @@ from training.optim import (
 
 TASKS = {"angle": ("angle",), "distance": ("distance",), "multitask": ("angle", "distance")}
 TELEMETRY = ("previous", "none")
+# How the telemetry enters f: the paper's (DCG's) shared input LayerNorm, or a path of its own.
+SHARED, SEPARATE = "shared", "separate"
+TELEMETRY_PATHS = (SHARED, SEPARATE)
 ATTENTION = ("auto", "causal", "bidirectional")
 # The paper pretrains DCG for 200 epochs with Adam at 1e-5 (OptimConfig's defaults).
 DCG_OPTIM = OptimConfig()
@@ -24,10 +27,16 @@ DCG_OPTIM = OptimConfig()
 
 @dataclass(frozen=True)
 class DCGConfig:
-    """Every hyperparameter of a DCG run; the defaults are the paper's setup."""
+    """Every hyperparameter of a DCG run; the defaults are the paper's setup.
+
+    telemetry_path: `shared` (the paper's design: telemetry and concepts under one input
+    LayerNorm) or `separate` (a departure: the LayerNorm covers the concepts only and each head
+    predicts a correction to its target's previous value; see training/model.py).
+    """
 
     task: str = "multitask"
     telemetry: str = "previous"
+    telemetry_path: str = SHARED
     attention: str = "auto"
     window: int = 8
     d_model: int | None = None
@@ -70,8 +79,14 @@ class DCGConfig:
         return {**flat_settings(self), "attention": self.attention_mode}
 
     def id_params(self) -> dict:
-        """The parameters that define the run's results, for its content id."""
-        return without_runtime(self.to_dict())
+        """The parameters that define the run's results, for its content id.
+
+        telemetry_path is left out at its default (shared), so earlier runs keep their ids.
+        """
+        params = without_runtime(self.to_dict())
+        if params["telemetry_path"] == SHARED:
+            del params["telemetry_path"]
+        return params
 
     def validate(self) -> DCGConfig:
         """Raise a UsageError naming the option when a value cannot work; return self."""
@@ -80,6 +95,15 @@ class DCGConfig:
             (
                 self.telemetry in TELEMETRY,
                 f"--telemetry must be previous or none, not {self.telemetry!r}",
+            ),
+            (
+                self.telemetry_path in TELEMETRY_PATHS,
+                f"--telemetry-path must be shared or separate, not {self.telemetry_path!r}",
+            ),
+            (
+                self.telemetry_path == SHARED or self.telemetry == "previous",
+                "--telemetry-path separate needs --telemetry previous (there is no telemetry "
+                "to give a path of its own)",
             ),
             (self.attention in ATTENTION, f"--attention must be one of {', '.join(ATTENTION)}"),
             (self.window >= 2 and self.window % 2 == 0, "--window must be an even number >= 2"),

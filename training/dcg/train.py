@@ -22,7 +22,7 @@ from pipeline.core.workspace import Workspace, check_name, damaged
 from training import runs
 from training.checkpoints import load_checkpoint, model_from_checkpoint
 from training.data import SplitData, load_split, signal_stats
-from training.dcg.config import PRESETS, DCGConfig, config_from_dict
+from training.dcg.config import PRESETS, SEPARATE, DCGConfig, config_from_dict
 from training.inputs import (
     TRAIN,
     VALIDATION,
@@ -64,6 +64,7 @@ def model_spec(config: DCGConfig, concepts: int, embed_dim: int) -> ModelSpec:
         embed_dim=embed_dim,
         targets=config.targets,
         telemetry=config.telemetry == "previous",
+        separate_telemetry=config.telemetry_path == SEPARATE,
         attention=config.attention_mode,
         window=config.window,
         d_model=config.d_model,

@@ -1,7 +1,8 @@
 """What protocol a run's figures come from, for the results `runs.protocol` column and the report.
 
 Every deliberate departure from the paper is named: the telemetry input (the paper's f maps
-concepts alone; DCG's code feeds the previous step's telemetry), the scale Ci/Si are computed
+concepts alone; DCG's code feeds the previous step's telemetry) and its path into f (shared
+with the concepts' input LayerNorm, as DCG's code does, or separate), the scale Ci/Si are computed
 on, the training attack's space and step form, the evaluation attack's (always embedding
 space), P3's scope, and the training attack's objective per epoch (start point, last step).
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import json
 
+from training.dcg.config import SHARED
 from training.drive.config import DriveConfig, drive_config_from_dict
 
 
@@ -33,8 +35,11 @@ def run_protocol(
 ) -> dict:
     """The run's protocol from its config.json (`saved`), manifest extra and the evaluation."""
     config = saved.get("config", {})
+    telemetry = config.get("telemetry")
     found: dict = {
-        "telemetry": config.get("telemetry"),
+        "telemetry": telemetry,
+        # runs from before the option had the shared path; DRIVE's config holds its teacher's
+        "telemetry_path": config.get("telemetry_path", SHARED) if telemetry == "previous" else None,
         "p3_scope": p3_scope,
         "eval_pgd": None if attack is None else _attack(attack),
     }

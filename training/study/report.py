@@ -17,10 +17,11 @@ import pyarrow.parquet as pq
 
 from pipeline.core.workspace import Workspace
 from pipeline.results import tables as res
+from training import runs
 from training.study.aggregate import CELL
 from training.study.config import KIND, SUMMARY_FILE
 from training.study.seeds import DCG, DRIVE
-from training.study.text import paired_sentences, table1
+from training.study.text import paired_sentences, table1, telemetry_line
 
 TABLE2_LEVEL = 0.08
 CURVES = (("concepts", res.OVERLAP, "top-k overlap V_k"), ("angle", "mae", "angle MAE (deg)"))
@@ -92,12 +93,21 @@ def plot_curves(rows: list[dict], path: Path) -> bool:
     return drawn
 
 
+def _telemetry(ws: Workspace, extra: dict) -> str:
+    """The telemetry line of the study's DCG runs (every seed shares its settings but the seed)."""
+    first = next(iter(extra.get("seeds", {}).values()), {})
+    if DCG not in first:
+        return "Telemetry: not recorded."
+    return telemetry_line(runs.read_config(ws.path(runs.KIND, first[DCG])).get("config", {}))
+
+
 def build_study_report(ws: Workspace, study: str) -> StudyReport:
     """Write the report of a published study (id, prefix or name) and return its Markdown."""
     study_id = ws.resolve(KIND, study)
     folder = ws.path(KIND, study_id)
     rows = pq.read_table(folder / SUMMARY_FILE).to_pylist()
-    flags = ws.manifest(KIND, study_id).extra.get("flags", [])
+    extra = ws.manifest(KIND, study_id).extra
+    flags = extra.get("flags", [])
     out = res.results_dir(ws) / "report" / f"study-{study_id}"
     out.mkdir(parents=True, exist_ok=True)
     head = [f"# Study {study_id}", ""]
@@ -110,6 +120,8 @@ def build_study_report(ws: Workspace, study: str) -> StudyReport:
                 "## Table 1 (mean [95 % interval] over seeds)",
                 "",
                 *table1(rows),
+                "",
+                _telemetry(ws, extra),
                 "",
                 "## DRIVE against DCG, paired by seed (bootstrap 95 % interval)",
                 "",

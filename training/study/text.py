@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from training.dcg.config import SEPARATE, SHARED
 from training.study import stats
 from training.study.aggregate import BASELINE, CELL, PAIRED, RATIO, REDUCTION
 from training.study.baselines import BASELINES
@@ -14,6 +15,8 @@ from training.study.baselines import BASELINES
 TASKS = ("angle", "distance")
 UNITS = {"angle": "deg", "distance": "m"}
 FEW_SEEDS = 5  # below this, a percentile bootstrap of the mean is too narrow to trust
+# Whose design each telemetry path is (training/dcg/config.py describes them).
+TELEMETRY_PATH_ORIGIN = {SHARED: "the paper's design", SEPARATE: "departure from the paper"}
 
 
 def _interval(row: dict) -> stats.Interval:
@@ -43,6 +46,15 @@ def _k(rows: Sequence[dict]) -> int | None:
     """The smallest top-k size the rows hold (the one the tables show)."""
     ks = [r["k"] for r in rows if r["metric"] == "overlap" and r["k"] is not None]
     return min(ks) if ks else None
+
+
+def telemetry_line(config: dict) -> str:
+    """What telemetry the study's DCG runs read, and by which path, from a run's config."""
+    if config.get("telemetry") != "previous":
+        return f"Telemetry: {config.get('telemetry')} (the paper's f: concepts alone)."
+    path = config.get("telemetry_path", SHARED)  # runs from before the option: shared
+    origin = TELEMETRY_PATH_ORIGIN.get(path, "unknown")
+    return f"Telemetry: the previous step's, {path} path ({origin})."
 
 
 def table1(

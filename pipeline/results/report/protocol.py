@@ -1,9 +1,11 @@
 """The protocol each run's figures depend on, read from its recorded `protocol` (results v2).
 
-Per run: the telemetry input, P3's scope, the evaluation attack, and for DRIVE the concept
-scale of Ci/Si, the training attack and its objective at the start point and after the last
-step. The report lists them in a "Protocol" section, says under Table 1 which attack its PGD
-columns come from, and words the P3 and PGD legend lines after what was recorded.
+Per run: the telemetry input and its path into the encoder (the paper's shared one or a
+separate one), P3's scope, the evaluation attack, and for DRIVE the concept scale of Ci/Si,
+the training attack and its objective at the start point and after the last step. The report
+lists them in a "Protocol" section, says under Table 1 which attack its PGD columns come from
+and which telemetry path its runs used, and words the P3 and PGD legend lines after what was
+recorded.
 """
 
 from __future__ import annotations
@@ -18,11 +20,26 @@ SCOPE_TEXT = {
     "head": "every trained parameter (temporal encoder, heads, adapter), CLIP left clean",
 }
 SPACE_TEXT = {"pixel": "frame's pixels", "embedding": "frame's image embedding"}
+TELEMETRY_PATH_TEXT = {
+    "shared": "shared path (the paper's design: one input LayerNorm with the concepts)",
+    "separate": "separate path (departure from the paper: normalised apart from the concepts, "
+    "heads predict a correction to the previous value)",
+}
 
 
 def recorded(run: dict) -> dict:
     """The run's recorded protocol ({} for a run evaluated before it was recorded)."""
     return json.loads(run.get("protocol") or "{}")
+
+
+def telemetry_text(found: dict) -> str:
+    """'previous, shared path (the paper's design ...)', or 'none'."""
+    text = f"{found.get('telemetry')}"
+    path = found.get("telemetry_path")
+    if found.get("telemetry") == "previous":
+        path = path or "shared"  # recorded before the option existed: the only path there was
+        text += f", {TELEMETRY_PATH_TEXT.get(path, path)}"
+    return text
 
 
 def attack_text(attack: dict | None) -> str:
@@ -49,7 +66,7 @@ def protocol_lines(runs: list[dict]) -> list[str]:
             lines.append(f"{run_label(run)}: protocol not recorded (evaluated before v2)")
             continue
         parts = [
-            f"telemetry {found.get('telemetry')}",
+            f"telemetry {telemetry_text(found)}",
             f"P3 scope {found.get('p3_scope') or 'not evaluated'}",
             f"evaluation PGD: {attack_text(found.get('eval_pgd'))}",
         ]
@@ -62,6 +79,19 @@ def protocol_lines(runs: list[dict]) -> list[str]:
             ]
         lines.append(f"{run_label(run)}: " + "; ".join(parts))
     return lines
+
+
+def telemetry_note(runs: list[dict]) -> str:
+    """The line under Table 1 naming each run's telemetry and path (the paper's or not)."""
+    texts = {}
+    for run in runs:
+        if found := recorded(run):
+            texts.setdefault(telemetry_text(found), []).append(run_label(run))
+    if not texts:
+        return "Telemetry: not recorded."
+    if len(texts) == 1:
+        return f"Telemetry: {next(iter(texts))}."
+    return "Telemetry: " + "; ".join(f"{', '.join(r)}: {t}" for t, r in texts.items()) + "."
 
 
 def _eval_attacks(runs: list[dict]) -> list[dict]:

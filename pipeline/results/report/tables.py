@@ -21,7 +21,7 @@ from pipeline.results.report.data import (
     ReportData,
     stage_model,
 )
-from pipeline.results.report.protocol import p3_legend, pgd_legend, pgd_note
+from pipeline.results.report.protocol import p3_legend, pgd_legend, pgd_note, telemetry_note
 
 TABLE2_LEVEL = 0.08
 LEVEL_NAMES = {res.P1: "σ", res.P2: "rate", res.P2_RETRAIN: "rate", res.P3: "σ", res.PGD: "ε"}
@@ -177,7 +177,11 @@ def table1(data: ReportData, k: int) -> Table:
         cells,
     )
     table = _prune(table)
-    table.legend = [pgd_note(data.runs), *legend(table, _draws(data), data.runs)]
+    table.legend = [
+        pgd_note(data.runs),
+        telemetry_note(data.runs),
+        *legend(table, _draws(data), data.runs),
+    ]
     return table
 
 
