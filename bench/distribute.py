@@ -3,9 +3,12 @@
 Renders synthetic segments once, then times, with the same worker count, prepare with the
 local process pool and with one Ray task per segment, and embed in this process (torch on
 every core) and on one Ray actor per CPU (tiny CLIP, the default noise sigmas). The Ray
-instance (loopback, no dashboard, as many CPUs as --workers) is started once, as a cluster
-would be, and its start-up is printed apart. Prints each wall time and the ratio ray / local
-(target: at most 1.15x). Every run starts from an empty workspace, so nothing is a cache hit.
+instance (the engine's local one: loopback, no dashboard, workers not niced, as many CPUs as
+--workers) is started once before the timed region, as a cluster would be, and its start-up
+is printed apart; each timed Ray run still pays its own workspace probe and worker start.
+Prints the load average at start and end (the figures mean little on a loaded machine), each
+wall time and the ratio ray / local (target: at most 1.15x). Every run starts from an empty
+workspace, so nothing is a cache hit.
 
     .venv/bin/python bench/distribute.py [--segments 8] [--seconds 60] [--workers 2]
 """
@@ -13,6 +16,7 @@ would be, and its start-up is printed apart. Prints each wall time and the ratio
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -46,12 +50,18 @@ def time_embed(ws: Workspace, engine: str) -> float:
     return time.perf_counter() - start
 
 
+def _load() -> str:
+    """The 1, 5 and 15 minute load averages, for reading the times on a shared machine."""
+    return " ".join(f"{v:.1f}" for v in os.getloadavg()) + f" ({os.cpu_count()} cores)"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--segments", type=int, default=8)
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
+    print(f"load average at start: {_load()}")
     with tempfile.TemporaryDirectory() as tmp:
         scratch = Path(tmp)
         raw = generate_synthetic(
@@ -59,13 +69,7 @@ def main() -> None:
         )
         started = time.perf_counter()
         ray = ray_engine.load_ray(local=True)
-        ray.init(
-            address="local",
-            num_cpus=args.workers,
-            include_dashboard=False,
-            _node_ip_address=ray_engine.LOOPBACK,
-            logging_level="WARNING",
-        )
+        ray.init(**ray_engine.local_instance(args.workers), logging_level="WARNING")
         startup = time.perf_counter() - started
         print(f"ray start-up (once per cluster, not in the times below): {startup:.1f} s")
         seconds, ids = {}, {}
@@ -81,6 +85,7 @@ def main() -> None:
     for stage in ("prepare", "embed"):
         local, remote = seconds[stage, "local"], seconds[stage, "ray"]
         print(f"{stage}: local {local:.2f} s   ray {remote:.2f} s   ratio: {remote / local:.2f}x")
+    print(f"load average at end: {_load()}")
 
 
 if __name__ == "__main__":

@@ -1,12 +1,15 @@
 """Session fixtures: a small synthetic Comma2k19 tree and its prepared dataset, made once per
-session, and one torch thread for the tests of tiny models. Factories live in tests/factories/."""
+session, one local Ray instance for the `--distributor ray` tests, and one torch thread for the
+tests of tiny models. Factories live in tests/factories/."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
+from pipeline.core import ray_engine
 from pipeline.core.workspace import Workspace
 from pipeline.prepare.stage import PrepareResult
 from tests.factories.prepare import prepare_dir
@@ -30,6 +33,16 @@ def prepared(
     """raw_tree prepared with the small config (rows in every split), and the tree."""
     ws = Workspace(tmp_path_factory.mktemp("prepared-ws"))
     return prepare_dir(ws, raw_tree), raw_tree
+
+
+@pytest.fixture(scope="session")
+def ray_instance():
+    """One local Ray instance for the session: 2 CPUs, loopback only, dashboard off."""
+    os.environ.setdefault("HF_HUB_DISABLE_TELEMETRY", "1")  # the workers inherit it
+    ray = ray_engine.load_ray(local=True)
+    ray.init(**ray_engine.local_instance(2), logging_level="WARNING")
+    yield ray
+    ray.shutdown()
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""`--distributor ray` on a local Ray instance (2 CPUs, loopback, no dashboard), started once.
+"""`--distributor ray` on the session's local Ray instance (tests/conftest.py: 2 CPUs, loopback).
 
 The same artefacts as a local run, byte for byte; a worker killed mid-segment is retried; a
 segment whose worker dies on every try is a recorded rejection; a missing package, an
@@ -45,22 +45,6 @@ from training.evaluate.stage import EvalGrid, evaluate
 
 CRASH_MARKER = "_crashed"
 runner = CliRunner()
-
-
-@pytest.fixture(scope="session")
-def ray_instance():
-    """One local Ray instance for the session: 2 CPUs, loopback only, dashboard off."""
-    os.environ.setdefault("HF_HUB_DISABLE_TELEMETRY", "1")  # the workers inherit it
-    ray = ray_engine.load_ray(local=True)
-    ray.init(
-        address="local",
-        num_cpus=2,
-        include_dashboard=False,
-        _node_ip_address=ray_engine.LOOPBACK,
-        logging_level="WARNING",
-    )
-    yield ray
-    ray.shutdown()
 
 
 def _shard_bytes(path: Path) -> dict[str, bytes]:
@@ -213,6 +197,17 @@ def test_a_segment_lost_on_every_try_is_a_recorded_rejection(
     rows = pq.read_table(result.path / fmt.REJECTS).to_pylist()
     assert [(r["segment_id"], r["reason"]) for r in rows] == [(victim, TASK_FAILED)]
     assert "Worker" in rows[0]["detail"] or "died" in rows[0]["detail"]
+
+
+def _niceness() -> int:
+    return os.getpriority(os.PRIO_PROCESS, 0)
+
+
+def test_local_instance_workers_keep_the_drivers_priority(ray_instance, tmp_path):
+    got = []  # Ray would nice them to 15: on a shared machine every other process outruns them
+    with open_distributor(DistributorSpec("ray"), tmp_path) as engine:
+        engine.map(_niceness, [(), ()], on_result=got.append)
+    assert got == [_niceness()] * 2
 
 
 def test_a_node_that_cannot_see_the_workspace_is_an_error(ray_instance, tmp_path, monkeypatch):

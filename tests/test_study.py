@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import shutil
 from pathlib import Path
@@ -14,6 +15,7 @@ from typer.testing import CliRunner
 
 from pipeline.cli import app
 from pipeline.core.errors import InputDataError, UsageError
+from pipeline.core.workspace import Workspace
 from pipeline.results import query
 from tests.factories.evaluation import eval_toy, noisy_cache
 from tests.factories.toy import toy_workspace
@@ -22,6 +24,7 @@ from training.dcg.config import preset_config
 from training.dcg.train import train_dcg
 from training.evaluate.grid import EvalGrid
 from training.study import seeds as seed_module
+from training.study import stage as stage_module
 from training.study.baselines import baseline_metrics, persistence_values
 from training.study.config import StudyConfig
 from training.study.stage import run_study
@@ -230,3 +233,40 @@ def test_study_command_reports_a_failing_seed_and_exits_10(toy, monkeypatch):
     out = runner.invoke(app, args)
     assert out.exit_code == 10
     assert "is incomplete: seed 0: run " in out.output and "broken on purpose" in out.output
+
+
+def lose_seed_one(root, config, inputs, grid, seed):
+    """run_seed, except that seed 1's worker dies on every try (as an out-of-memory kill would)."""
+    if seed == 1:
+        os._exit(1)
+    return seed_module.run_seed(root, config, inputs, grid, seed)
+
+
+def _figures(rows: list[dict]) -> list[tuple]:
+    """Summary rows as comparable tuples (NaN as None: an interval of one seed is NaN)."""
+    return [tuple(None if v != v else v for v in row.values()) for row in rows]
+
+
+def test_study_on_ray_keeps_a_lost_seed_then_matches_the_local_study(ray_instance, toy, tmp_path):
+    ws, image_id, concepts = toy
+    config = _config(image_id, concepts, 2)
+    shutil.copytree(ws.root, tmp_path / "ray")
+    local = run_study(ws, config, grid=GRID)
+    on_ray = Workspace(tmp_path / "ray")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(stage_module, "run_seed", lose_seed_one)
+        lost = run_study(on_ray, config, grid=GRID, distributor="ray")
+    assert not lost.complete and not on_ray.exists("study", lost.study_id)
+    assert len(lost.failed) == 1 and lost.failed[0].startswith("seed 1: run unknown: the engine")
+    assert lost.seeds[0].runs == local.seeds[0].runs and lost.seeds[1].runs == {}
+    resumed = run_study(on_ray, config, grid=GRID, distributor="ray")
+    assert resumed.complete and resumed.study_id == local.study_id
+    assert sorted(resumed.trained) == sorted(local.seeds[1].runs.values())
+    assert [o.runs for o in resumed.seeds] == [o.runs for o in local.seeds]
+    assert _figures(resumed.rows) == _figures(local.rows)
+
+
+def test_study_ray_address_needs_the_ray_distributor(tmp_path):
+    args = ["--workspace", str(tmp_path), "study", "--embeddings", "x", "--ray-address", "h:1"]
+    out = runner.invoke(app, args)
+    assert out.exit_code == 2 and "--ray-address needs --distributor ray" in out.output

@@ -1,4 +1,4 @@
-"""The options of the stages that can run on a Ray cluster (prepare, embed, evaluate)."""
+"""The options of the stages that can run on a Ray cluster (prepare, embed, evaluate, study)."""
 
 from __future__ import annotations
 

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import typer
 
 from pipeline.cli.app import app
+from pipeline.cli.cluster import distributor_option, ray_address_option
 from pipeline.cli.common import DATA_PANEL, handles_errors, out_console, parse_list, workspace_of
+from pipeline.core.distribute import DISTRIBUTORS
 from pipeline.core.errors import IncompleteError
 from training.evaluate.grid import P3_MODEL, EvalGrid, check_scope
 from training.study.config import DEFAULT_MIN_TEST_ROUTES, DEFAULT_SWEEP, PRESETS, StudyConfig
@@ -44,6 +47,8 @@ def study_command(
     p3_scope: str = typer.Option(
         P3_MODEL, help="P3 perturbs the whole model, CLIP included (model) or the run's (head)."
     ),
+    distributor: Literal[DISTRIBUTORS] = distributor_option(),
+    ray_address: str | None = ray_address_option(),
 ) -> None:
     """Train and evaluate DCG and DRIVE over seeds; print Table 1 with 95 % intervals.
 
@@ -68,7 +73,9 @@ def study_command(
     if config_file is not None:
         study = study.with_file(config_file)
     grid = EvalGrid(ks=tuple(parse_list(k, int, "--k")), p3_scope=check_scope(p3_scope))
-    result = run_study(workspace_of(ctx), study, grid=grid)
+    result = run_study(
+        workspace_of(ctx), study, grid=grid, distributor=distributor, ray_address=ray_address
+    )
     state = "cache hit" if result.cache_hit else "made"
     out_console.print(f"{state}: study {result.study_id}", highlight=False)
     for flag in result.flags:

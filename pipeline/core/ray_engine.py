@@ -116,13 +116,23 @@ def _start(ray: Any, spec: DistributorSpec) -> bool:
     _init_within(
         ray,
         CONNECT_TIMEOUT_S * 4,  # a cold start on a loaded machine takes a while
-        address="local",
-        num_cpus=spec.workers or os.cpu_count() or 1,
-        include_dashboard=False,
-        _node_ip_address=LOOPBACK,
+        **local_instance(spec.workers or os.cpu_count() or 1),
         **quiet,
     )
     return True
+
+
+def local_instance(cpus: int) -> dict[str, Any]:
+    """`ray.init` arguments of the run's own instance: loopback only, no dashboard, and workers
+    at the driver's priority (Ray nices them to 15, so on a shared machine they would lose to
+    every other process and a local run would look slower than it is)."""
+    return {
+        "address": "local",
+        "num_cpus": cpus,
+        "include_dashboard": False,
+        "_node_ip_address": LOOPBACK,
+        "_system_config": {"worker_niceness": 0},
+    }
 
 
 def _probe(token_file: str, token: str, node_id: str) -> str:

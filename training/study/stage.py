@@ -17,8 +17,8 @@ from dataclasses import asdict, dataclass, field, replace
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.core.distribute import LOCAL, DistributorSpec, check_spec, open_distributor
 from pipeline.core.errors import InputDataError, UsageError
-from pipeline.core.pools import run_in_pool
 from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import Workspace, artifact_id
 from pipeline.embed import cache
@@ -104,22 +104,27 @@ def _check_sigmas(ws: Workspace, inputs: TrainInputs, grid: EvalGrid) -> None:
         )
 
 
-def _run_seeds(ws: Workspace, config: StudyConfig, inputs: TrainInputs, grid: EvalGrid):
-    """Every seed's outcome, in seed order; in `config.workers` processes when more than one."""
+def _run_seeds(
+    ws: Workspace, config: StudyConfig, inputs: TrainInputs, grid: EvalGrid, spec: DistributorSpec
+):
+    """Every seed's outcome, in seed order: one job per seed on the chosen engine.
+
+    A seed whose worker the engine lost on every try comes back as a failed outcome, as a seed
+    whose training raised does, so the study keeps the others and says it is incomplete.
+    """
     outcomes: list[SeedOutcome] = []
-    seeds = list(range(config.seeds))
-    with progress_bar("study seeds", len(seeds)) as bar:
+    jobs = [(str(ws.root), config, inputs, grid, seed) for seed in range(config.seeds)]
+    with progress_bar("study seeds", len(jobs)) as bar, open_distributor(spec, ws.root) as engine:
 
         def done(outcome: SeedOutcome) -> None:
             outcomes.append(outcome)
             bar.update(0, advance=1, rate=f"seed {outcome.seed}")
 
-        if config.workers > 1 and len(seeds) > 1:
-            jobs = [(str(ws.root), config, inputs, grid, seed) for seed in seeds]
-            run_in_pool(run_seed, jobs, workers=min(config.workers, len(seeds)), on_result=done)
-        else:
-            for seed in seeds:
-                done(run_seed(str(ws.root), config, inputs, grid, seed))
+        def lost(job: tuple, error: str) -> None:
+            error = f"the engine lost its worker on every try ({error})"
+            done(SeedOutcome(job[-1], error=error, failed_run="unknown"))
+
+        engine.map(run_seed, jobs, on_result=done, on_failure=lost)
     return sorted(outcomes, key=lambda o: o.seed)
 
 
@@ -147,9 +152,23 @@ def _publish(ws: Workspace, study_id: str, inputs: TrainInputs, params: dict, re
         }
 
 
-def run_study(ws: Workspace, config: StudyConfig, *, grid: EvalGrid | None = None) -> StudyResult:
-    """Train and evaluate every seed that is missing, aggregate, publish; see the module doc."""
+def run_study(
+    ws: Workspace,
+    config: StudyConfig,
+    *,
+    grid: EvalGrid | None = None,
+    distributor: str = LOCAL,
+    ray_address: str | None = None,
+) -> StudyResult:
+    """Train and evaluate every seed that is missing, aggregate, publish; see the module doc.
+
+    distributor: `local` (seeds in a pool of `config.workers` processes) or `ray` (one task
+    per seed on the cluster at ray_address, else $RAY_ADDRESS, else a local instance of
+    `config.workers` CPUs). The engine changes no result, so it is not in the study id.
+    """
     config = config.validate()
+    spec = DistributorSpec(kind=distributor, workers=config.workers, address=ray_address)
+    check_spec(spec)
     inputs = resolve_inputs(
         ws, dataset=config.dataset, embeddings=config.embeddings, concepts=config.concepts
     )
@@ -158,7 +177,7 @@ def run_study(ws: Workspace, config: StudyConfig, *, grid: EvalGrid | None = Non
     _check_sigmas(ws, inputs, grid)
     params = {**config.id_params(), "grid": asdict(grid)}
     study_id = artifact_id(KIND, inputs.ids(), params, SCHEMA_VERSION)
-    outcomes = _run_seeds(ws, config, inputs, grid)
+    outcomes = _run_seeds(ws, config, inputs, grid, spec)
     values = aggregate.seed_values(res.read_table(ws, "metrics"), outcomes)
     baselines, facts = _baselines(ws, config, inputs)
     seeds = [o.seed for o in outcomes if o.error is None]
