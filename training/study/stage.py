@@ -19,8 +19,8 @@ from dataclasses import asdict, dataclass, field, replace
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.core.distribute import LOCAL, DistributorSpec, check_spec, open_distributor
 from pipeline.core.errors import InputDataError, UsageError
-from pipeline.core.pools import run_in_pool
 from pipeline.core.progress import progress_bar
 from pipeline.core.workspace import Workspace, artifact_id
 from pipeline.embed import cache
@@ -119,25 +119,36 @@ def _splits(ws: Workspace, config: StudyConfig, inputs: TrainInputs) -> list[Stu
     return splits
 
 
-def _run_seeds(ws: Workspace, config: StudyConfig, splits: list[StudySplit], grid: EvalGrid):
-    """Every (split seed, seed) outcome, in that order; in `config.workers` processes if > 1."""
+def _run_seeds(
+    ws: Workspace,
+    config: StudyConfig,
+    splits: list[StudySplit],
+    grid: EvalGrid,
+    spec: DistributorSpec,
+) -> list[SeedOutcome]:
+    """Every (split seed, seed) outcome, in that order: one job per replicate on the engine.
+
+    A replicate whose worker the engine lost on every try comes back as a failed outcome, as
+    one whose training raised does, so the study keeps the others and says it is incomplete.
+    """
     outcomes: list[SeedOutcome] = []
     jobs = [
         (str(ws.root), config, split.inputs, grid, seed, split.split_seed)
         for split in splits
         for seed in range(config.seeds)
     ]
-    with progress_bar("study seeds", len(jobs)) as bar:
+    with progress_bar("study seeds", len(jobs)) as bar, open_distributor(spec, ws.root) as engine:
 
         def done(outcome: SeedOutcome) -> None:
             outcomes.append(outcome)
             bar.update(0, advance=1, rate=outcome.name)
 
-        if config.workers > 1 and len(jobs) > 1:
-            run_in_pool(run_seed, jobs, workers=min(config.workers, len(jobs)), on_result=done)
-        else:
-            for job in jobs:
-                done(run_seed(*job))
+        def lost(job: tuple, error: str) -> None:
+            error = f"the engine lost its worker on every try ({error})"
+            seed, split_seed = job[-2:]
+            done(SeedOutcome(seed, error=error, failed_run="unknown", split_seed=split_seed))
+
+        engine.map(run_seed, jobs, on_result=done, on_failure=lost)
     return sorted(outcomes, key=lambda o: o.replicate)
 
 
@@ -181,9 +192,23 @@ def _split_record(split: StudySplit, result: StudyResult) -> dict:
     }
 
 
-def run_study(ws: Workspace, config: StudyConfig, *, grid: EvalGrid | None = None) -> StudyResult:
-    """Train and evaluate every seed that is missing, aggregate, publish; see the module doc."""
+def run_study(
+    ws: Workspace,
+    config: StudyConfig,
+    *,
+    grid: EvalGrid | None = None,
+    distributor: str = LOCAL,
+    ray_address: str | None = None,
+) -> StudyResult:
+    """Train and evaluate every seed that is missing, aggregate, publish; see the module doc.
+
+    distributor: `local` (seeds in a pool of `config.workers` processes) or `ray` (one task
+    per seed on the cluster at ray_address, else $RAY_ADDRESS, else a local instance of
+    `config.workers` CPUs). The engine changes no result, so it is not in the study id.
+    """
     config = config.validate()
+    spec = DistributorSpec(kind=distributor, workers=config.workers, address=ray_address)
+    check_spec(spec)
     inputs = resolve_inputs(
         ws, dataset=config.dataset, embeddings=config.embeddings, concepts=config.concepts
     )
@@ -193,7 +218,7 @@ def run_study(ws: Workspace, config: StudyConfig, *, grid: EvalGrid | None = Non
     splits = _splits(ws, config, inputs)
     params = {**config.id_params(), "grid": asdict(grid)}
     study_id = artifact_id(KIND, inputs.ids(), params, SCHEMA_VERSION)
-    outcomes = _run_seeds(ws, config, splits, grid)
+    outcomes = _run_seeds(ws, config, splits, grid, spec)
     values = aggregate.seed_values(res.read_table(ws, "metrics"), outcomes)
     baselines, facts = _baselines(ws, config, splits)
     replicates = [o.replicate for o in outcomes if o.error is None]
