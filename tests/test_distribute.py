@@ -237,6 +237,13 @@ def test_bad_distributor_options_are_usage_errors(raw_tree, tmp_path, capsys):
     assert result.exit_code == 2 and "--ray-address needs --distributor ray" in result.output
 
 
+@pytest.mark.parametrize("address", ["head:port", "head:\uff16\uff13\uff17\uff19", "head:"])
+def test_an_address_without_an_ascii_port_is_a_usage_error(raw_tree, tmp_path, address):
+    args = ["--workspace", str(tmp_path), "prepare", "--source", "dir", "--path", str(raw_tree)]
+    result = runner.invoke(app, [*args, "--distributor", "ray", "--ray-address", address])
+    assert result.exit_code == 2 and "give HOST:PORT, ray://HOST:PORT or auto" in result.output
+
+
 def test_an_unreachable_address_fails_fast_in_one_line(raw_tree, tmp_path):
     with socket.socket() as probe:  # a loopback port nothing listens on
         probe.bind(("127.0.0.1", 0))

@@ -62,7 +62,7 @@ def _host_port(address: str) -> tuple[str, int] | None:
     host, sep, port = bare.rpartition(":")
     if not sep:
         return None
-    if not port.isdigit():
+    if not (port.isascii() and port.isdigit()):  # int() would take '６３７９' too
         raise UsageError(f"--ray-address {address!r}: give HOST:PORT, ray://HOST:PORT or auto")
     return host.strip("[]"), int(port)
 
