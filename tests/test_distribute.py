@@ -8,6 +8,7 @@ unreachable address and a node that cannot see the workspace are one-line errors
 from __future__ import annotations
 
 import functools
+import logging
 import os
 import shutil
 import socket
@@ -119,8 +120,20 @@ def _cache_bytes(ws: Workspace, image_id: str) -> dict[str, bytes]:
     }
 
 
-def test_embed_on_ray_gives_byte_identical_arrays(ray_instance, tmp_path, monkeypatch):
+def test_row_ranges_are_whole_batches_and_a_small_split_is_shared():
+    small = work.plan_chunks("train", [Path("a"), Path("b")], [300, 212], batch=16)
+    assert len(small) >= work.ITEMS_PER_SPLIT  # 32 batches: several workers can share them
+    assert all(c.start % 16 == 0 for c in small)  # each range starts on a batch boundary
+    covered = [(c.index, row) for c in small for row in range(c.start, c.stop)]
+    assert covered == [(0, r) for r in range(300)] + [(1, r) for r in range(212)]
+    assert next(c.offset for c in small if c.index == 1) == 300
+    big = work.plan_chunks("train", [Path("a")], [16 * 1000], batch=16)
+    assert max(c.rows for c in big) == 16 * work.BATCHES_PER_ITEM
+
+
+def test_embed_on_ray_gives_byte_identical_arrays(ray_instance, tmp_path, monkeypatch, caplog):
     monkeypatch.setattr(work, "BATCHES_PER_ITEM", 2)  # several row ranges per shard
+    caplog.set_level(logging.INFO, logger="pipeline.core.ray_engine")
     caches = {}
     for engine in ("local", "ray"):
         ws = Workspace(tmp_path / engine)
@@ -133,6 +146,8 @@ def test_embed_on_ray_gives_byte_identical_arrays(ray_instance, tmp_path, monkey
     files = caches["local"][1]
     assert "image/train-noise0.05.npy" in files and "index/train.parquet" in files
     assert caches["ray"][1] == files
+    starts = [r for r in caplog.records if r.msg.startswith("ray: %d actor")]
+    assert len(starts) == 1  # one pool of actors for both splits
 
 
 def _figures(ws: Workspace) -> list[tuple]:

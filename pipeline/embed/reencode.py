@@ -13,7 +13,7 @@ import numpy as np
 from pipeline.clip.models import ClipModel
 from pipeline.core.distribute import LocalDistributor
 from pipeline.embed.cache import image_file, normalise_sigmas
-from pipeline.embed.stage import DEFAULT_BATCH, PROGRESS_DIR, _embed_split
+from pipeline.embed.stage import DEFAULT_BATCH, PROGRESS_DIR, _embed_splits
 from pipeline.embed.work import EmbedderSetup
 
 
@@ -34,6 +34,8 @@ def encode_split(
     setup = EmbedderSetup(clip.source, str(clip.device), None, workers, clip)
     dim = clip.source.model_cfg["embed_dim"]
     engine = LocalDistributor(1)
-    _embed_split(engine, setup, folder, dataset, split, normalise_sigmas(sigmas), dim, batch_size)
+    _embed_splits(
+        engine, setup, folder, dataset, [split], normalise_sigmas(sigmas), dim, batch_size
+    )
     shutil.rmtree(folder / PROGRESS_DIR, ignore_errors=True)
     return np.load(folder / image_file(split), mmap_mode="r")

@@ -215,38 +215,41 @@ def _write_index(staging: Path, dataset: Path, split: str, invalid: dict[int, st
     pq.write_table(table, path)
 
 
-def _embed_split(
+def _embed_splits(
     engine: Distributor,
     setup: EmbedderSetup,
     staging: Path,
     dataset: Path,
-    split: str,
+    splits: Sequence[str],
     sigmas: Sequence[float],
     dim: int,
     batch_size: int,
-) -> dict:
-    """Embed one split in batch-aligned row ranges, skipping those an interrupted run finished."""
+) -> dict[str, dict]:
+    """Embed the splits in batch-aligned row ranges, skipping those an interrupted run finished.
+
+    Every split's ranges go to one pool of workers, so a Ray cluster starts its actors once
+    and keeps them all busy, whatever the size of each split.
+    """
     from pipeline.embed import work  # work imports this module for the per-range code
 
-    shards = fmt.split_shards(dataset, split)
-    sizes = [shard_rows(shard) for shard in shards]
-    rows = sum(sizes)
-    _open_arrays(staging, split, rows, dim, sigmas)  # the workers write their rows into these
     progress = staging / PROGRESS_DIR
     progress.mkdir(exist_ok=True)
-    batch = max(1, min(batch_size, rows))
-    chunks = work.plan_chunks(split, shards, sizes, batch)
-    todo = [c for c in chunks if not (progress / c.marker).is_file()]
-    if len(todo) < len(chunks):
-        log.info(
-            "%s: %d of %d row ranges done by an earlier run",
-            split,
-            len(chunks) - len(todo),
-            len(chunks),
-        )
+    plans, todo = {}, []
+    for split in splits:
+        shards = fmt.split_shards(dataset, split)
+        sizes = [shard_rows(shard) for shard in shards]
+        rows = sum(sizes)
+        _open_arrays(staging, split, rows, dim, sigmas)  # the workers write their rows here
+        batch = max(1, min(batch_size, rows))
+        plans[split] = (rows, work.plan_chunks(split, shards, sizes, batch))
+        todo += [(c, batch) for c in plans[split][1] if not (progress / c.marker).is_file()]
+    total = sum(rows for rows, _ in plans.values())
+    remaining = sum(chunk.rows for chunk, _ in todo)
+    if remaining < total:
+        log.info("embed: %d of %d frames done by an earlier run", total - remaining, total)
     started, computed = time.perf_counter(), 0
-    with progress_bar(f"embed {split}", rows) as bar:
-        bar.update(0, completed=rows - sum(c.rows for c in todo))
+    with progress_bar("embed " + ",".join(splits), total) as bar:
+        bar.update(0, completed=total - remaining)
 
         def done(record: dict) -> None:
             nonlocal computed
@@ -255,12 +258,18 @@ def _embed_split(
             elapsed = time.perf_counter() - started
             bar.update(0, advance=record["rows"], rate=f"{computed / elapsed:.0f} frames/s")
 
-        jobs = [(staging, chunk, sigmas, batch) for chunk in todo]
+        jobs = [(staging, chunk, sigmas, batch) for chunk, batch in todo]
         engine.map_actors(setup, work.embed_chunk, jobs, on_result=done, gpu=setup.device != "cpu")
+    return {split: _finish_split(staging, dataset, split, *plan) for split, plan in plans.items()}
+
+
+def _finish_split(staging: Path, dataset: Path, split: str, rows: int, chunks: list) -> dict:
+    """Check every range's progress record and write the split's index (invalid frames)."""
     invalid: dict[int, str] = {}
     for chunk in chunks:
-        with reading(progress / chunk.marker):
-            record = json.loads((progress / chunk.marker).read_text())
+        marker = staging / PROGRESS_DIR / chunk.marker
+        with reading(marker):
+            record = json.loads(marker.read_text())
         if record["rows"] != chunk.rows:
             raise InputDataError(f"{chunk.shard} changed while it was being embedded; rerun")
         invalid.update({chunk.offset + int(k): v for k, v in record["invalid"].items()})
@@ -306,10 +315,7 @@ def embed_images(
         setup = EmbedderSetup(clip.source, device or str(clip.device), ws.root, workers, clip)
         dim = clip.source.model_cfg["embed_dim"]
         with open_distributor(distributor or DistributorSpec(), ws.root) as engine:
-            counts = {
-                split: _embed_split(engine, setup, staging, dataset, split, sigmas, dim, batch_size)
-                for split in splits
-            }
+            counts = _embed_splits(engine, setup, staging, dataset, splits, sigmas, dim, batch_size)
         shutil.rmtree(staging / PROGRESS_DIR, ignore_errors=True)
         manifest.extra = {
             **model_extra(clip),

@@ -22,7 +22,8 @@ from pipeline.embed import stage
 from pipeline.embed.cache import image_file
 from pipeline.embed.loader import FrameRing, allocate_ring, ring_slots
 
-BATCHES_PER_ITEM = 32  # rows per work item = 32 batches: a progress step, and a retry's loss
+BATCHES_PER_ITEM = 32  # at most 32 batches per work item: a progress step, and a retry's loss
+ITEMS_PER_SPLIT = 8  # a small split still gets this many items, so that several workers share it
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,8 @@ class Chunk:
 
 def plan_chunks(split: str, shards: Sequence[Path], sizes: Sequence[int], batch: int) -> list:
     """The split's work items, in row order, each a whole number of batches of its shard."""
-    step = batch * BATCHES_PER_ITEM
+    batches = -(-sum(sizes) // batch)
+    step = batch * max(1, min(BATCHES_PER_ITEM, batches // ITEMS_PER_SPLIT))
     chunks, offset = [], 0
     for index, (shard, size) in enumerate(zip(shards, sizes, strict=True)):
         for start in range(0, size, step):
