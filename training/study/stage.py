@@ -46,8 +46,8 @@ from training.study.splits import StudySplit, study_split
 log = logging.getLogger(__name__)
 
 LARGER_DATASET = (
-    "prepare a larger one, e.g. `pipeline prepare --source synthetic --segments 64 --seconds 30` "
-    "and embed it (README: 'A study over seeds')"
+    "prepare a larger one, e.g. `pipeline prepare --source synthetic --segments 64 --seconds 30 "
+    "--segment-steps 120` and embed it (README: 'A study over seeds')"
 )
 
 
