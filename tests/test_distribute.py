@@ -253,10 +253,17 @@ def test_bad_distributor_options_are_usage_errors(raw_tree, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("address", ["head:port", "head:\uff16\uff13\uff17\uff19", "head:"])
-def test_an_address_without_an_ascii_port_is_a_usage_error(raw_tree, tmp_path, address):
+def test_an_address_without_an_ascii_port_is_a_usage_error(
+    ray_instance, raw_tree, tmp_path, monkeypatch, address
+):
+    """Checked with the options, also while this process already holds a Ray instance."""
     args = ["--workspace", str(tmp_path), "prepare", "--source", "dir", "--path", str(raw_tree)]
     result = runner.invoke(app, [*args, "--distributor", "ray", "--ray-address", address])
-    assert result.exit_code == 2 and "give HOST:PORT, ray://HOST:PORT or auto" in result.output
+    assert result.exit_code == 2, result.output
+    assert "give HOST:PORT, ray://HOST:PORT or auto" in result.output
+    monkeypatch.setenv("RAY_ADDRESS", address)
+    result = runner.invoke(app, [*args, "--distributor", "ray"])
+    assert result.exit_code == 2 and "give HOST:PORT" in result.output, result.output
 
 
 def test_an_unreachable_address_fails_fast_in_one_line(raw_tree, tmp_path):

@@ -57,11 +57,27 @@ class DistributorSpec:
             bad.append(f"--ray-cpus-per-actor must be > 0, got {self.cpus_per_actor}")
         if self.kind == LOCAL and self.address:
             bad.append("--ray-address needs --distributor ray")
+        address = self.ray_address() if self.kind != LOCAL else None
+        try:
+            host_port(address or "auto")
+        except UsageError as exc:
+            bad.append(str(exc))
         return bad
 
     def ray_address(self) -> str | None:
         """The cluster to join: --ray-address, else $RAY_ADDRESS; None starts a local one."""
         return self.address or os.environ.get(RAY_ADDRESS_ENV) or None
+
+
+def host_port(address: str) -> tuple[str, int] | None:
+    """host and port of a `host:port` or `ray://host:port` address (None for 'auto'); checked
+    with the other options, so that a bad one fails before Ray starts or is reused."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep:
+        return None
+    if not (port.isascii() and port.isdigit()):  # int() would take '６３７９' too
+        raise UsageError(f"--ray-address {address!r}: give HOST:PORT, ray://HOST:PORT or auto")
+    return host.strip("[]"), int(port)
 
 
 class Distributor(Protocol):

@@ -27,8 +27,9 @@ from pipeline.core.distribute import (
     OnFailure,
     OnResult,
     Setup,
+    host_port,
 )
-from pipeline.core.errors import ClusterError, DependencyError, UsageError
+from pipeline.core.errors import ClusterError, DependencyError
 
 log = logging.getLogger(__name__)
 
@@ -56,20 +57,9 @@ def load_ray(local: bool) -> Any:
     return ray
 
 
-def _host_port(address: str) -> tuple[str, int] | None:
-    """host and port of a `host:port` or `ray://host:port` address (None for 'auto')."""
-    bare = address.removeprefix("ray://")
-    host, sep, port = bare.rpartition(":")
-    if not sep:
-        return None
-    if not (port.isascii() and port.isdigit()):  # int() would take '６３７９' too
-        raise UsageError(f"--ray-address {address!r}: give HOST:PORT, ray://HOST:PORT or auto")
-    return host.strip("[]"), int(port)
-
-
 def _reachable(address: str) -> None:
     """Fail fast when nothing listens at the address (ray.init would retry for minutes)."""
-    target = _host_port(address)
+    target = host_port(address)
     if target is None:
         return
     try:
