@@ -126,7 +126,7 @@ def publish_set(
     if not cache_hit:
         params = {"statements_sha256": sha}
         with ws.publishing(
-            KIND, artefact, inputs={}, parameters=params, schema_version=SCHEMA_VERSION
+            KIND, artefact, inputs={}, parameters=params, schema_version=SCHEMA_VERSION, wait=True
         ) as (staging, manifest):
             (staging / STATEMENTS_FILE).write_text("\n".join(statements) + "\n", encoding="utf-8")
             manifest.extra = {

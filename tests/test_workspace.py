@@ -1,6 +1,8 @@
 """Workspace: content ids, manifests with hashes, atomic publish, locks, aliases, resolve."""
 
 import json
+import threading
+from types import SimpleNamespace
 
 import pytest
 
@@ -83,3 +85,55 @@ def test_resolve_ids_prefixes_aliases_latest(tmp_path):
         ws.set_alias("dataset", "latest", "aaa111")
     with pytest.raises(UsageError, match="unknown artefact kind"):
         ws.kind_dir("bogus")
+
+
+def test_a_waiting_writer_finds_the_artefact_published_and_keeps_it(tmp_path):
+    """Concurrent runs that share a content-addressed cache: the second waits, then reuses."""
+    ws = Workspace(tmp_path)
+    errors: list[BaseException] = []
+
+    def second_writer() -> None:
+        try:
+            with ws.publishing(
+                "dataset", "abc", inputs={}, parameters={}, schema_version=1, wait=True
+            ) as (staging, _):
+                (staging / "f.txt").write_text("second")
+        except BaseException as exc:  # handed to the main thread's assert
+            errors.append(exc)
+
+    with ws.publishing("dataset", "abc", inputs={}, parameters={}, schema_version=1) as (
+        staging,
+        _,
+    ):
+        waiter = threading.Thread(target=second_writer)
+        waiter.start()
+        waiter.join(timeout=0.5)
+        assert waiter.is_alive()  # it waits for the lock instead of failing
+        (staging / "f.txt").write_text("first")
+    waiter.join(timeout=10)
+    assert not waiter.is_alive() and not errors
+    assert (ws.path("dataset", "abc") / "f.txt").read_text() == "first"
+    assert not ws.staging_path("dataset", "abc").exists()
+
+
+def test_a_split_encoded_by_another_run_while_waiting_is_not_encoded_again(tmp_path, monkeypatch):
+    from training.evaluate import reencode
+
+    calls = []
+    monkeypatch.setattr(reencode, "encode_split", lambda *args, **kwargs: calls.append(args))
+    monkeypatch.setattr(reencode, "dataset_path", lambda ws, inputs: tmp_path / "dataset")
+    ws = Workspace(tmp_path / "ws")
+    inputs = SimpleNamespace(dataset="d" * 16)
+    params = {"clip": {"name": "tiny"}, "sigma": 0.01, "draw_seed": 0}
+    key = {"dataset": inputs.dataset, "split": "test"}
+    artefact = artifact_id(reencode.KIND, key, params, reencode.SCHEMA_VERSION)
+    found: list = []
+    with ws.publishing(reencode.KIND, artefact, inputs=key, parameters=params, schema_version=1):
+        waiter = threading.Thread(
+            target=lambda: found.append(reencode.encoded_split(ws, inputs, None, "test", params))
+        )
+        waiter.start()
+        waiter.join(timeout=0.5)
+        assert waiter.is_alive()
+    waiter.join(timeout=10)
+    assert found == [ws.path(reencode.KIND, artefact)] and calls == []

@@ -309,14 +309,18 @@ class Workspace:
         inputs: dict,
         parameters: dict,
         schema_version: int,
+        wait: bool = False,
     ) -> Iterator[tuple[Path, Manifest]]:
         """Build an artefact in its staging folder, then hash it and rename it into place.
 
         Yields the staging folder (kept across interruptions, so finished pieces survive) and the
-        manifest, whose `extra` the caller may fill. Holds the artefact's lock throughout.
+        manifest, whose `extra` the caller may fill. Holds the artefact's lock throughout. A
+        held lock fails at once, unless `wait`: for content-addressed caches that concurrent
+        runs share (a study's seeds), where the waiter finds the artefact published and its
+        own staging is dropped.
         """
         lock = self.root / LOCKS / f"{kind}-{artefact}.lock"
-        with file_lock(lock, f"{kind} {artefact}"):
+        with file_lock(lock, f"{kind} {artefact}", wait=wait):
             staging = self.staging_path(kind, artefact)
             staging.mkdir(parents=True, exist_ok=True)
             manifest = Manifest(kind, artefact, inputs, parameters, schema_version)

@@ -44,6 +44,7 @@ def embed_statements(
         inputs={"concepts": concept_set_id},
         parameters=params,
         schema_version=SCHEMA_VERSION,
+        wait=True,
     ) as (staging, manifest):
         np.save(staging / TEXT_FILE, torch.cat(chunks).numpy().astype(DTYPE))
         (staging / STATEMENTS_FILE).write_text("\n".join(statements) + "\n", encoding="utf-8")

@@ -99,7 +99,12 @@ def noisy_text(
         with torch.inference_mode():
             encoded = noisy.encode_texts(statements).cpu().numpy()
         with ws.publishing(
-            KIND, artefact, inputs=inputs_key, parameters=params, schema_version=SCHEMA_VERSION
+            KIND,
+            artefact,
+            inputs=inputs_key,
+            parameters=params,
+            schema_version=SCHEMA_VERSION,
+            wait=True,
         ) as (staging, manifest):
             np.save(staging / NOISY_TEXT, encoded.astype(cache.DTYPE))
             manifest.extra = {"content": cache.TEXT, "statements": len(statements), **params}

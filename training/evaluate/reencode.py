@@ -36,10 +36,11 @@ def encoded_split(
     artefact = artifact_id(KIND, key, params, SCHEMA_VERSION)
     if not ws.exists(KIND, artefact):
         with ws.publishing(
-            KIND, artefact, inputs=key, parameters=params, schema_version=SCHEMA_VERSION
+            KIND, artefact, inputs=key, parameters=params, schema_version=SCHEMA_VERSION, wait=True
         ) as (staging, manifest):
-            encode_split(clip, staging, dataset_path(ws, inputs), split, sigmas=sigmas)
-            manifest.extra = {"content": cache.IMAGE, "split": split, **params}
+            if not ws.exists(KIND, artefact):  # else another run encoded it while this one waited
+                encode_split(clip, staging, dataset_path(ws, inputs), split, sigmas=sigmas)
+                manifest.extra = {"content": cache.IMAGE, "split": split, **params}
     return ws.path(KIND, artefact)
 
 
