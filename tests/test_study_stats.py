@@ -50,3 +50,13 @@ def test_reduction_ratio_and_bad_input():
         stats.paired_differences([1.0], [1.0, 2.0])
     with pytest.raises(UsageError, match="resamples"):
         stats.bootstrap_interval([1.0], resamples=0)
+
+
+def test_an_interval_that_excludes_zero_never_prints_as_zero():
+    tiny = stats.Interval(mean=-0.00003, low=-0.00005, high=-0.00001, n=5)
+    assert tiny.excludes_zero()
+    assert tiny.text() == "-0.000030 [-0.000050, -0.000010]"
+    assert stats.Interval(mean=0.2, low=0.1, high=0.3, n=5).text() == "0.200 [0.100, 0.300]"
+    assert stats.Interval(mean=0.0001, low=-0.0002, high=0.0004, n=5).text() == (
+        "0.000 [-0.000, 0.000]"
+    )

@@ -29,6 +29,7 @@ _T975 = (
     2.0796, 2.0739, 2.0687, 2.0639, 2.0595, 2.0555, 2.0518, 2.0484, 2.0452, 2.0423,
 )  # fmt: skip
 _Z975 = 1.959964
+MAX_DIGITS = 8  # the most decimals a cell is printed with
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,10 @@ class Interval:
         """'mean [low, high]' as the report prints a cell."""
         if not math.isfinite(self.mean):
             return "n/a"
+        nearest = min(abs(self.low), abs(self.high))
+        if self.excludes_zero() and 0 < nearest < 0.5 * 10**-digits:
+            # more digits, so that an interval that excludes 0 is not printed as [-0.000, -0.000]
+            digits = min(MAX_DIGITS, 1 - math.floor(math.log10(nearest)))
         return f"{self.mean:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}]"
 
 
