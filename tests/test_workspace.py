@@ -128,7 +128,13 @@ def test_a_split_encoded_by_another_run_while_waiting_is_not_encoded_again(tmp_p
     key = {"dataset": inputs.dataset, "split": "test"}
     artefact = artifact_id(reencode.KIND, key, params, reencode.SCHEMA_VERSION)
     found: list = []
-    with ws.publishing(reencode.KIND, artefact, inputs=key, parameters=params, schema_version=1):
+    with ws.publishing(
+        reencode.KIND,
+        artefact,
+        inputs=key,
+        parameters=params,
+        schema_version=reencode.SCHEMA_VERSION,
+    ):
         waiter = threading.Thread(
             target=lambda: found.append(reencode.encoded_split(ws, inputs, None, "test", params))
         )

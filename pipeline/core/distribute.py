@@ -57,11 +57,12 @@ class DistributorSpec:
             bad.append(f"--ray-cpus-per-actor must be > 0, got {self.cpus_per_actor}")
         if self.kind == LOCAL and self.address:
             bad.append("--ray-address needs --distributor ray")
-        address = self.ray_address() if self.kind != LOCAL else None
-        try:
-            host_port(address or "auto")
-        except UsageError as exc:
-            bad.append(str(exc))
+        address = self.ray_address()
+        if self.kind != LOCAL and address:
+            try:
+                host_port(address)
+            except UsageError as exc:
+                bad.append(str(exc))
         return bad
 
     def ray_address(self) -> str | None:
